@@ -1,0 +1,98 @@
+"""The true plants of every UUV and the simulation clock (pure core of the ocean process).
+
+Each follower's plant is the model of :mod:`uuvsim.model` with its own perturbed parameters
+(paper Simulation 2: 15 %), integrated by RK4 with sub-steps over each control period under the
+thrust its controller commanded (zero-order hold) and the scenario's disturbance (eq. 42).
+Randomness is seeded per vehicle from the scenario seed, so a run is a pure function of
+(scenario, seed) whatever the order vehicles are stepped in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.scenario import Scenario
+
+#: Sub-streams of the scenario seed (one place for each, so draws never overlap).
+SEED_PERTURBATION = 1
+SEED_INITIAL_STATE = 2
+
+
+def vehicle_rng(seed: int, purpose: int, *ident: int) -> np.random.Generator:
+    """An independent generator for (seed, purpose, ids)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, purpose, *ident])))
+
+
+def initial_state(scenario: Scenario, ident: int) -> np.ndarray:
+    """[eta; nu] at t = 0: the follower's initial_eta, or drawn in the start box on the surface
+    (z = 0) at rest (paper section 4)."""
+    f = scenario.follower(ident)
+    state = np.zeros(2 * model.DOF)
+    if f.initial_eta is not None:
+        state[:model.DOF] = f.initial_eta
+    else:
+        rng = vehicle_rng(scenario.seed, SEED_INITIAL_STATE, ident)
+        fleet = scenario.fleet
+        state[model.X] = rng.uniform(*fleet.initial_x)
+        state[model.Y] = rng.uniform(*fleet.initial_y)
+        state[model.PSI] = fleet.initial_psi
+    return state
+
+
+@dataclass
+class Plant:
+    """One UUV's true plant."""
+
+    ident: int
+    params: model.VehicleParams
+    state: np.ndarray
+    tau: np.ndarray          # thrust applied over the last step (N, N m)
+    tau_equivalent: np.ndarray  # the total disturbance as the nominal model sees it (N, N m)
+
+
+class FleetPlant:
+    """Every follower's plant; :meth:`step` advances all of them by one control period."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.dt = scenario.dt_s
+        cfg = scenario.plant
+        self.plants: dict[int, Plant] = {}
+        for i in scenario.follower_ids:
+            params = model.perturbed(model.NOMINAL, cfg.perturbation,
+                                     vehicle_rng(scenario.seed, SEED_PERTURBATION, i))
+            self.plants[i] = Plant(i, params, initial_state(scenario, i),
+                                   np.zeros(model.DOF), np.zeros(model.DOF))
+
+    def measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(eta, nu) of vehicle i as its sensors report them (exact: no sensor noise)."""
+        s = self.plants[i].state
+        return s[:model.DOF].copy(), s[model.DOF:].copy()
+
+    def disturbance(self, p: Plant, t: float, state: np.ndarray) -> np.ndarray:
+        """The external body force on plant ``p`` at time t (s) (N, N m)."""
+        if self.scenario.plant.disturbance == "eq42":
+            return model.disturbance_eq42(t, state[model.DOF:], p.params)
+        return np.zeros(model.DOF)
+
+    def step(self, k: int, commands: dict[int, np.ndarray | None]) -> None:
+        """Integrates every plant over [kT, (k+1)T] under its command (None: silent)."""
+        cfg = self.scenario.plant
+        t0 = k * self.dt
+        for i in sorted(self.plants):
+            p = self.plants[i]
+            tau = commands.get(i)
+            if tau is None:
+                tau = p.tau if cfg.silent_thrust == "hold" else np.zeros(model.DOF)
+            tau = np.asarray(tau, dtype=float)
+            nu = p.state[model.DOF:]
+            force0 = self.disturbance(p, t0, p.state)
+            true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
+            nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
+            p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
+            p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
+                                     lambda t, x, p=p: self.disturbance(p, t0 + t, x))
+            p.tau = tau

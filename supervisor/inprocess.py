@@ -1,0 +1,71 @@
+"""The in-process reference runner (DESIGN.md section 6): the same cores, one process, no Zenoh.
+
+It steps exactly as the lockstep co-simulation does. At step k: the ocean measures every plant;
+the channel delivers the packets due at k; the leader broadcasts its reference; every vehicle
+runs its controller on (state, inbox) and hands its command to the ocean and its packet to the
+channel; the ocean integrates to k + 1.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from channel.core import AcousticChannel
+from leader.path import ReferencePath, leader_packet
+from ocean.plant import FleetPlant
+from supervisor.summary import SummaryBuilder
+from uuvsim.scenario import Scenario
+from vehicle.controller import DrmpcController, StepOutput
+
+
+@dataclass
+class StepRecord:
+    """Everything one step produced, for the progress display and the recording."""
+
+    k: int
+    eta0: np.ndarray
+    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+    outputs: dict[int, StepOutput]
+    errors: dict[int, float]
+    deliveries: list
+    in_flight: int
+
+
+def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
+        stop: Callable[[], bool] | None = None) -> dict:
+    """Runs ``scenario`` to the end (or until ``stop()``) and returns its summary."""
+    start = time.perf_counter()
+    plant = FleetPlant(scenario)
+    channel = AcousticChannel(scenario)
+    path = ReferencePath(scenario.leader)
+    controllers = {i: DrmpcController(scenario, i) for i in scenario.follower_ids}
+    summary = SummaryBuilder(scenario, "in-process")
+    c = scenario.controller
+    for k in range(scenario.steps):
+        if stop is not None and stop():
+            break
+        inbox, deliveries, _ = channel.deliver(k)
+        eta0, _ = path.sample(k * scenario.dt_s)
+        channel.submit(k, leader_packet(path, k, c.horizon, scenario.dt_s))
+        commands, outputs, truth = {}, {}, {}
+        for i in scenario.follower_ids:
+            eta, nu = plant.measurement(i)
+            out = controllers[i].step(k, eta, nu, inbox.get(i, []))
+            outputs[i] = out
+            commands[i] = out.tau
+            if out.packet is not None:
+                channel.submit(k, out.packet)
+            summary.add_telemetry(i, out.triggered, out.fallback)
+        etas = {i: plant.measurement(i)[0] for i in scenario.follower_ids}
+        errors = summary.add_step(k, etas, eta0)
+        plant.step(k, commands)
+        if on_step is not None:
+            for i, p in plant.plants.items():
+                truth[i] = (etas[i], p.state[5:].copy(), p.tau.copy(), p.tau_equivalent.copy())
+            on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight))
+    summary.channel = channel.totals()
+    return summary.build(time.perf_counter() - start)

@@ -1,0 +1,124 @@
+"""The run summary (DESIGN.md section 1): one builder shared by both runners.
+
+The formation error of follower i at step k is ||p_i - p_0 - Delta_i|| (m): true plant position
+against the leader's reference position and the position part of Delta_i (paper eq. 3).
+``trajectory_sha256`` hashes the float64 bytes of every follower's true eta at every step, in
+step order and then follower-id order, so two runs compare bit for bit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.scenario import Scenario
+
+SCHEMA = 1
+#: Errors are reported for t >= this (paper section 4: "after 30 s").
+SETTLE_S = 30.0
+
+
+class SummaryBuilder:
+    def __init__(self, scenario: Scenario, mode: str):
+        self.scenario = scenario
+        self.mode = mode
+        self.ids = scenario.follower_ids
+        self._hash = hashlib.sha256()
+        self.steps = 0
+        self._sq = {i: 0.0 for i in self.ids}
+        self._n = {i: 0 for i in self.ids}
+        self._max = {i: 0.0 for i in self.ids}
+        self.broadcasts = {i: 0 for i in self.ids}
+        self.fallbacks = {i: 0 for i in self.ids}
+        self.restarts = {i: 0 for i in self.ids}
+        self.deadline_misses = {i: 0 for i in self.ids}
+        self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
+        self.rejected = 0
+
+    def add_step(self, k: int, etas: dict[int, np.ndarray], eta0: np.ndarray) -> dict[int, float]:
+        """Adds the true poses at step k; returns each follower's formation error (m)."""
+        errors = {}
+        settled = k * self.scenario.dt_s >= SETTLE_S - 1e-9
+        for i in self.ids:
+            eta = np.ascontiguousarray(etas[i], dtype="<f8")
+            self._hash.update(eta.tobytes())
+            offset = np.asarray(self.scenario.follower(i).offset)
+            err = float(np.linalg.norm(eta[model.POSITION] - eta0[model.POSITION]
+                                       - offset[model.POSITION]))
+            errors[i] = err
+            if settled:
+                self._sq[i] += err * err
+                self._n[i] += 1
+                self._max[i] = max(self._max[i], err)
+        self.steps = k + 1
+        return errors
+
+    def add_telemetry(self, i: int, triggered: bool, fallback: bool) -> None:
+        self.broadcasts[i] += int(triggered)
+        self.fallbacks[i] += int(fallback)
+
+    def build(self, wall_time_s: float) -> dict:
+        sim_time = self.steps * self.scenario.dt_s
+        followers = {}
+        for i in self.ids:
+            n = self._n[i]
+            followers[str(i)] = {
+                "broadcasts": self.broadcasts[i],
+                "max_error_after_30s_m": self._max[i] if n else None,
+                "rms_error_after_30s_m": math.sqrt(self._sq[i] / n) if n else None,
+                "solver_fallbacks": self.fallbacks[i],
+                "restarts": self.restarts[i],
+                "deadline_misses": self.deadline_misses[i],
+            }
+        return {
+            "schema": SCHEMA,
+            "scenario": self.scenario.name,
+            "seed": self.scenario.seed,
+            "mode": self.mode,
+            "steps": self.steps,
+            "dt_s": self.scenario.dt_s,
+            "wall_time_s": round(wall_time_s, 3),
+            "realtime_factor": round(sim_time / wall_time_s, 3) if wall_time_s > 0 else None,
+            "followers": followers,
+            "channel": dict(self.channel),
+            "rejected_messages": self.rejected,
+            "trajectory_sha256": self._hash.hexdigest(),
+        }
+
+
+def write(summary: dict, out_dir: Path) -> Path:
+    path = Path(out_dir) / "summary.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def table(summary: dict) -> str:
+    """A Table-1-style printout: broadcasts and errors per follower."""
+    ids = list(summary["followers"])
+    rows = [("", *[f"UUV{i}" for i in ids])]
+
+    def fmt(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    f = summary["followers"]
+    rows.append(("Periodic control", *[str(summary["steps"]) for _ in ids]))
+    rows.append(("Self-triggered", *[str(f[i]["broadcasts"]) for i in ids]))
+    rows.append(("max err t>=30s (m)", *[fmt(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
+    rows.append(("rms err t>=30s (m)", *[fmt(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
+    rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
+    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+    lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)
+                       for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
+    ch = summary["channel"]
+    lines.append(f"channel: sent {ch['sent']}, delivered {ch['delivered']}, dropped "
+                 f"{ch['dropped']}; rejected messages {summary['rejected_messages']}; "
+                 f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s "
+                 f"(x{summary['realtime_factor']} real time)")
+    return "\n".join(lines)

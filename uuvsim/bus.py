@@ -1,0 +1,233 @@
+"""The Zenoh bus: loopback sessions, validated subscriptions, liveliness, and lockstep waiting.
+
+- Sessions never scout by multicast or gossip and never listen on all interfaces: the router
+  listens on ``tcp/127.0.0.1:0`` and the kernel-chosen port is read back from the admin space, so
+  parallel runs never collide; every other process is a client of that router (a router hub with
+  client leaves is the topology that delivers leaf to leaf).
+- Publishers use BLOCK congestion control: with the default DROP, loopback loses messages under
+  load, and lockstep would then wait for them until the deadline.
+- A process holding a callback subscriber never exits unless its session is closed, so
+  :class:`Bus` is a context manager that always closes it.
+- Every received message is decoded and checked against its stream (:func:`topics.check`); a bad
+  one is counted in :attr:`Bus.rejected`, logged once per reason and dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from uuvsim import codec, topics
+
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+#: Liveliness lease (ms): a hung (SIGSTOPped) process is declared dead after about this long.
+LEASE_MS = 1000
+#: How long a client keeps trying to reach the router at start-up (ms).
+CONNECT_TIMEOUT_MS = 10000
+log = logging.getLogger(__name__)
+
+
+def config(mode: str, listen=(), connect=(), admin: bool = False) -> zenoh.Config:
+    """A Zenoh config for ``mode`` with explicit endpoints and no scouting."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    if mode == "client":
+        c.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+    if admin:
+        c.insert_json5("adminspace/enabled", "true")
+    return c
+
+
+def open_router(listen: str = LOOPBACK_LISTEN) -> tuple[zenoh.Session, str]:
+    """Opens a router session on ``listen`` and returns it with the endpoint clients should use."""
+    session = zenoh.open(config("router", [listen], admin=True))
+    try:
+        locators: list[str] = []
+        for reply in session.get(f"@/{session.zid()}/router", timeout=5.0):
+            if reply.ok is not None:
+                locators = json.loads(reply.ok.payload.to_string()).get("locators", [])
+        host = listen.rsplit(":", 1)[0]
+        chosen = [loc for loc in locators if loc.startswith(host + ":")]
+        if not chosen:
+            raise RuntimeError(f"router did not report a locator on {host}: {locators}")
+        return session, chosen[0]
+    except BaseException:
+        session.close()
+        raise
+
+
+class Bus:
+    """One process's session on the run's bus, with its role and id."""
+
+    def __init__(self, connect: str, run: str, role: str, ident: int):
+        if role not in codec.ROLES:
+            raise ValueError(f"unknown role {role!r}")
+        self.keys = topics.Keys(run)
+        self.role, self.ident = role, ident
+        self.session = zenoh.open(config("client", connect=[connect]))
+        self.rejected = 0
+        self._reasons: set[str] = set()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keep: list = []  # subscribers, tokens and queryables live as long as the bus
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._keep.clear()
+        self._publishers.clear()
+        self.session.close()
+
+    # --- publishing --------------------------------------------------------------------------
+
+    def publish(self, stream: topics.Stream, ident: int | None, step: int, body) -> None:
+        """Publishes ``body`` on ``stream`` (for vehicle ``ident``), stamped with ``step``."""
+        key = self.keys.key(stream, ident)
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE)
+            self._publishers[key] = pub
+        envelope_id = self.ident if ident is None else ident
+        pub.put(codec.encode(self.role, envelope_id, step, body))
+
+    # --- receiving ---------------------------------------------------------------------------
+
+    def reject(self, reason: str, detail: str) -> None:
+        """Counts a bad message; logs each reason once."""
+        with self._lock:
+            self.rejected += 1
+            first = reason not in self._reasons
+            self._reasons.add(reason)
+        if first:
+            log.warning("rejected a message (%s): %s; further ones are only counted",
+                        reason, detail)
+
+    def subscribe(self, stream: topics.Stream,
+                  handler: Callable[[codec.Message, int | None], None],
+                  ident: int | None = None) -> None:
+        """Calls ``handler(message, key_id)`` for every valid message on ``stream``.
+
+        ``ident`` None subscribes to every id of a per-vehicle stream. Runs on Zenoh's thread.
+        """
+        expr = self.keys.key(stream, ident) if ident is not None else self.keys.all(stream)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                got, key_id = self.keys.parse(str(sample.key_expr))
+                if got is not stream:
+                    raise codec.CodecError(f"key {sample.key_expr} is not a {stream.name} key")
+                message = codec.decode(sample.payload.to_bytes(), expect=stream.kind)
+                topics.check(stream, key_id, message)
+            except (codec.CodecError, ValueError) as err:
+                self.reject(f"{stream.name}: {str(err).split(':')[0]}", str(err))
+                return
+            try:
+                handler(message, key_id)
+            except Exception:  # a handler bug must not vanish into Zenoh's thread
+                log.exception("handler for %s failed", stream.name)
+
+        self._keep.append(self.session.declare_subscriber(expr, on_sample))
+
+    # --- liveliness --------------------------------------------------------------------------
+
+    def declare_alive(self) -> None:
+        """Declares this process's liveliness token (with a per-incarnation suffix)."""
+        incarnation = f"{os.getpid()}-{time.monotonic_ns()}"
+        key = self.keys.alive(self.role, self.ident, incarnation)
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, on_change: Callable[[str, int, bool], None]) -> None:
+        """Calls ``on_change(role, id, alive)`` for every incarnation that appears or leaves."""
+        prefix = self.keys.alive("", "", "").rstrip("/")
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            parts = str(sample.key_expr)[len(prefix):].strip("/").split("/")
+            if len(parts) != 3 or not parts[1].lstrip("-").isdigit():
+                return
+            on_change(parts[0], int(parts[1]), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(
+            self.keys.alive(), on_sample, history=True))
+
+    def queryable(self, name: str, answer: Callable[[str], bytes]) -> None:
+        """Answers queries on ``name`` with ``answer(parameters)`` (inside the callback)."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                payload = answer(str(query.parameters))
+            except Exception as err:  # an answer must always come back
+                log.exception("query %s failed", name)
+                payload = json.dumps({"error": str(err)}).encode()
+            query.reply(self.keys.query(name), payload)
+
+        self._keep.append(self.session.declare_queryable(self.keys.query(name), on_query))
+
+    def ask(self, name: str, parameters: str = "", timeout_s: float = 5.0) -> bytes | None:
+        """Sends one query to ``name`` and returns the first reply's payload, or None."""
+        for reply in self.session.get(f"{self.keys.query(name)}?{parameters}",
+                                      timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
+
+class Mailbox:
+    """Messages of a lockstep process, by (stream, id, step), with a wait that has a deadline.
+
+    Zenoh callbacks :meth:`put` into it; the main thread :meth:`wait` s on a condition that also
+    wakes on liveliness changes (:meth:`notify`).
+    """
+
+    def __init__(self):
+        self.cond = threading.Condition()
+        self._items: dict[tuple[str, int | None, int], object] = {}
+
+    def put(self, stream: topics.Stream, ident: int | None, step: int, body) -> None:
+        with self.cond:
+            self._items[(stream.name, ident, step)] = body
+            self.cond.notify_all()
+
+    def notify(self) -> None:
+        with self.cond:
+            self.cond.notify_all()
+
+    def has(self, stream: topics.Stream, ident: int | None, step: int) -> bool:
+        return (stream.name, ident, step) in self._items
+
+    def take(self, stream: topics.Stream, ident: int | None, step: int):
+        with self.cond:
+            return self._items.pop((stream.name, ident, step), None)
+
+    def discard_before(self, step: int) -> None:
+        """Forgets everything stamped before ``step`` (late or replayed messages)."""
+        with self.cond:
+            for key in [k for k in self._items if k[2] < step]:
+                del self._items[key]
+
+    def wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
+        """Waits until ``ready()`` (evaluated under the lock) or the deadline; True if ready."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while not ready():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.cond.wait(left)
+            return True

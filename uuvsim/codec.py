@@ -1,0 +1,356 @@
+"""The wire format: every message kind, declared once, with encode and a validating decode.
+
+A message is a msgpack map ``{"v": SCHEMA_VERSION, "kind": ..., "role": ..., "id": ...,
+"step": ..., <fields>}``; numeric arrays travel as ``{"shape": [...], "data": <little-endian
+float64 bytes>}`` (DESIGN.md section 5). :func:`decode` checks the version, the kind, every field's
+type, array shapes, finiteness and sizes, and raises :class:`CodecError` for anything else: a
+receiver counts and drops such a message and never crashes on it.
+
+Each kind is a frozen dataclass; an array field declares its shape in ``field(metadata=...)``
+(``None`` for a free dimension). Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+#: Largest encoded message accepted (bytes).
+MAX_MESSAGE_BYTES = 256 * 1024
+#: Largest number of elements in one array, and of items in one list.
+MAX_ARRAY_ELEMENTS = 4096
+MAX_LIST_ITEMS = 256
+MAX_STR_CHARS = 256
+#: The roles a sender may have.
+ROLES = ("ocean", "leader", "channel", "vehicle", "supervisor", "fuzzer")
+_FLOAT64_LE = np.dtype("<f8")
+
+
+class CodecError(ValueError):
+    """A message that cannot be decoded or does not follow its schema."""
+
+
+def _array(*shape: int | None, finite: bool = True):
+    """An ndarray field of float64 with the given shape (None: any length)."""
+    return field(metadata={"shape": shape, "finite": finite})
+
+
+# --- message kinds ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Packet:
+    """A prediction broadcast by UUV_j at step ``sent_step`` (paper eqs. 6-7).
+
+    ``eta``: predicted eta_j(s | t), s = 0..N, NED (m, rad); ``nu``: predicted nu_j(s | t),
+    s = 0..N-1, body frame (m/s, rad/s); ``interval``: the H* it chose (steps).
+    """
+
+    sender: int
+    sent_step: int
+    interval: int
+    eta: np.ndarray = _array(None, 5)
+    nu: np.ndarray = _array(None, 5)
+
+
+@dataclass(frozen=True)
+class State:
+    """ocean -> vehicle i: the measured state at the start of step ``step``."""
+
+    KIND: typing.ClassVar[str] = "state"
+    eta: np.ndarray = _array(5)
+    nu: np.ndarray = _array(5)
+
+
+@dataclass(frozen=True)
+class Command:
+    """vehicle i -> ocean: the thrust tau (N, N m, body frame) to hold over step ``step``."""
+
+    KIND: typing.ClassVar[str] = "command"
+    tau: np.ndarray = _array(5)
+
+
+@dataclass(frozen=True)
+class Tx:
+    """vehicle/leader j -> channel: its broadcast at step ``step``, or None ("nothing sent")."""
+
+    KIND: typing.ClassVar[str] = "tx"
+    packet: Packet | None
+
+
+@dataclass(frozen=True)
+class Inbox:
+    """channel -> vehicle i: the packets due for i at step ``step`` (possibly none)."""
+
+    KIND: typing.ClassVar[str] = "inbox"
+    packets: tuple[Packet, ...]
+
+
+@dataclass(frozen=True)
+class Clock:
+    """ocean -> everyone: step ``step`` has begun at sim time ``t_s``."""
+
+    KIND: typing.ClassVar[str] = "clock"
+    t_s: float
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """vehicle i -> supervisor: what the controller did at step ``step``.
+
+    ``triggered``: a trigger step (outer NMPC solved, packet broadcast); ``interval``: the
+    current H; ``fallback``: the outer or inner solver failed and the shifted previous solution
+    was used; ``tau``: commanded thrust; ``nu_ref``: the outer loop's velocity reference;
+    ``disturbance``: the FESO estimate as a body force (N, N m); ``solve_ms``: outer and inner
+    solve times; ``deadline_misses`` and ``rejected``: running counters.
+    """
+
+    KIND: typing.ClassVar[str] = "telemetry"
+    triggered: bool
+    interval: int
+    fallback: bool
+    tau: np.ndarray = _array(5)
+    nu_ref: np.ndarray = _array(5)
+    disturbance: np.ndarray = _array(5)
+    solve_ms: np.ndarray = _array(2)
+    rejected: int
+
+
+@dataclass(frozen=True)
+class PlantTruth:
+    """ocean -> supervisor: the true state of every plant at the start of step ``step``.
+
+    Rows follow ``ids``. ``tau`` is the thrust applied over the previous step and ``tau_d``
+    the true disturbance force then (body frame, N and N m).
+    """
+
+    KIND: typing.ClassVar[str] = "plant"
+    ids: tuple[int, ...]
+    eta: np.ndarray = _array(None, 5)
+    nu: np.ndarray = _array(None, 5)
+    tau: np.ndarray = _array(None, 5)
+    tau_d: np.ndarray = _array(None, 5)
+    silent: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Delivery:
+    """One packet delivered by the channel: from ``sender`` to ``receiver`` after ``delay``."""
+
+    sender: int
+    receiver: int
+    delay: int
+
+
+@dataclass(frozen=True)
+class ChannelReport:
+    """channel -> supervisor: what happened to the packets of step ``step``."""
+
+    KIND: typing.ClassVar[str] = "channel"
+    sent: int
+    dropped: int
+    stale: int
+    in_flight: int
+    delivered: tuple[Delivery, ...]
+
+
+@dataclass(frozen=True)
+class Control:
+    """supervisor <-> processes: an action and its arguments (e.g. "stop", "join")."""
+
+    KIND: typing.ClassVar[str] = "control"
+    action: str
+    target: int
+    value: int
+    text: str
+
+
+KINDS: dict[str, type] = {cls.KIND: cls for cls in
+                          (State, Command, Tx, Inbox, Clock, Telemetry, PlantTruth,
+                           ChannelReport, Control)}
+
+
+@dataclass(frozen=True)
+class Message:
+    """A decoded message: its envelope and its body (one of the kinds above)."""
+
+    role: str
+    id: int
+    step: int
+    body: typing.Any
+
+    @property
+    def kind(self) -> str:
+        return self.body.KIND
+
+
+# --- encoding ---------------------------------------------------------------------------------
+
+
+def _pack_value(value):
+    if isinstance(value, np.ndarray):
+        arr = np.ascontiguousarray(value, dtype=_FLOAT64_LE)
+        return {"shape": list(arr.shape), "data": arr.tobytes()}
+    if dataclasses.is_dataclass(value):
+        return {f.name: _pack_value(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple | list):
+        return [_pack_value(v) for v in value]
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
+
+
+def encode(role: str, sender_id: int, step: int, body) -> bytes:
+    """The msgpack bytes of ``body`` (an instance of one of KINDS) with its envelope."""
+    if type(body) not in KINDS.values():
+        raise TypeError(f"not a message kind: {type(body).__name__}")
+    payload = {"v": SCHEMA_VERSION, "kind": body.KIND, "role": role, "id": int(sender_id),
+               "step": int(step)}
+    payload.update(_pack_value(body))
+    return msgpack.packb(payload, use_bin_type=True)
+
+
+# --- decoding ---------------------------------------------------------------------------------
+
+
+def _expect_int(value, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise CodecError(f"{where}: expected an integer, got {type(value).__name__}")
+    if not -(2**53) <= value <= 2**53:
+        raise CodecError(f"{where}: integer out of range")
+    return value
+
+
+def _unpack_array(value, meta, where: str) -> np.ndarray:
+    if not isinstance(value, dict) or set(value) != {"shape", "data"}:
+        raise CodecError(f"{where}: expected an array map with 'shape' and 'data'")
+    shape, data = value["shape"], value["data"]
+    if not isinstance(shape, list) or not isinstance(data, bytes):
+        raise CodecError(f"{where}: 'shape' must be a list and 'data' bytes")
+    want = meta["shape"]
+    if len(shape) != len(want):
+        raise CodecError(f"{where}: expected {len(want)} dimensions, got {len(shape)}")
+    dims = [_expect_int(d, f"{where}.shape") for d in shape]
+    for got, exp in zip(dims, want, strict=True):
+        if got < 0 or (exp is not None and got != exp):
+            raise CodecError(f"{where}: shape {dims} does not match {list(want)}")
+    count = int(np.prod(dims)) if dims else 1
+    if count > MAX_ARRAY_ELEMENTS:
+        raise CodecError(f"{where}: {count} elements exceed the limit {MAX_ARRAY_ELEMENTS}")
+    if len(data) != 8 * count:
+        raise CodecError(f"{where}: {len(data)} bytes of data for shape {dims}")
+    arr = np.frombuffer(data, dtype=_FLOAT64_LE).reshape(dims).astype(float)
+    if meta["finite"] and not np.all(np.isfinite(arr)):
+        raise CodecError(f"{where}: non-finite values")
+    return arr
+
+
+def _unpack_value(value, tp, meta, where: str):
+    origin = typing.get_origin(tp)
+    if tp is np.ndarray:
+        return _unpack_array(value, meta, where)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        inner = [a for a in typing.get_args(tp) if a is not type(None)][0]
+        return _unpack_value(value, inner, meta, where)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise CodecError(f"{where}: expected a map")
+        return _unpack_fields(tp, value, where, set())
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise CodecError(f"{where}: expected a list")
+        if len(value) > MAX_LIST_ITEMS:
+            raise CodecError(f"{where}: {len(value)} items exceed the limit {MAX_LIST_ITEMS}")
+        item = typing.get_args(tp)[0]
+        return tuple(_unpack_value(v, item, {}, f"{where}[{n}]") for n, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise CodecError(f"{where}: expected a boolean")
+        return value
+    if tp is int:
+        return _expect_int(value, where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise CodecError(f"{where}: expected a number")
+        if not np.isfinite(value):
+            raise CodecError(f"{where}: non-finite value")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str) or len(value) > MAX_STR_CHARS:
+            raise CodecError(f"{where}: expected a string of at most {MAX_STR_CHARS} characters")
+        return value
+    raise TypeError(f"unsupported field type {tp!r}")  # a schema bug, not bad input
+
+
+def _unpack_fields(cls, table: dict, where: str, envelope: set):
+    hints = typing.get_type_hints(cls)
+    fields = dataclasses.fields(cls)
+    names = {f.name for f in fields}
+    extra = set(table) - names - envelope
+    if extra:
+        raise CodecError(f"{where}: unknown fields {sorted(map(str, extra))}")
+    kwargs = {}
+    for f in fields:
+        if f.name not in table:
+            raise CodecError(f"{where}: missing field {f.name!r}")
+        kwargs[f.name] = _unpack_value(table[f.name], hints[f.name], f.metadata,
+                                       f"{where}.{f.name}")
+    return cls(**kwargs)
+
+
+_ENVELOPE = {"v", "kind", "role", "id", "step"}
+
+
+def decode(raw: bytes, expect: type | None = None) -> Message:
+    """Decodes and validates ``raw``; ``expect`` restricts the kind. Raises CodecError."""
+    if not isinstance(raw, bytes | bytearray | memoryview):
+        raise CodecError(f"expected bytes, got {type(raw).__name__}")
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise CodecError(f"message of {len(raw)} bytes exceeds the limit {MAX_MESSAGE_BYTES}")
+    try:
+        table = msgpack.unpackb(bytes(raw), raw=False, strict_map_key=True, use_list=True)
+    except Exception as err:  # msgpack raises many types for bad input
+        raise CodecError(f"not msgpack: {type(err).__name__}: {err}") from None
+    if not isinstance(table, dict):
+        raise CodecError("expected a map at the top level")
+    version = table.get("v")
+    if version != SCHEMA_VERSION:
+        raise CodecError(f"schema version {version!r}, expected {SCHEMA_VERSION}")
+    kind = table.get("kind")
+    cls = KINDS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise CodecError(f"unknown kind {kind!r}")
+    if expect is not None and cls is not expect:
+        raise CodecError(f"kind {kind!r} where {expect.KIND!r} was expected")
+    role = table.get("role")
+    if role not in ROLES:
+        raise CodecError(f"unknown role {role!r}")
+    sender = _expect_int(table.get("id"), "id")
+    step = _expect_int(table.get("step"), "step")
+    if step < 0:
+        raise CodecError(f"negative step {step}")
+    body = _unpack_fields(cls, table, kind, _ENVELOPE)
+    return Message(role=role, id=sender, step=step, body=body)
+
+
+def equal(a, b) -> bool:
+    """Deep equality of two bodies, comparing arrays exactly (for tests and checks)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    if dataclasses.is_dataclass(a):
+        return all(equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, tuple):
+        return len(a) == len(b) and all(equal(x, y) for x, y in zip(a, b, strict=True))
+    return a == b

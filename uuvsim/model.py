@@ -1,0 +1,274 @@
+"""The 5-DOF UUV model of paper section 2.1, shared by the plant and every controller.
+
+Frames and vectors (paper eq. 1):
+
+- ``eta = [x, y, z, theta, psi]``: position (m) in the North-East-Down (NED) inertial frame,
+  pitch and yaw (rad). Roll is left out, as in the paper.
+- ``nu = [u, v, w, q, r]``: surge, sway, heave (m/s) and pitch and yaw rate (rad/s), body frame.
+- ``tau = [tau_u, tau_v, tau_w, tau_q, tau_r]``: body-frame forces (N) and moments (N m).
+
+Kinetics ``M nu' + C(nu) nu + D(nu) nu = tau + tau_d`` with ``g(eta) = 0`` (paper eq. 1).
+
+The paper's parameter table is in a reference we do not have. We use the published 3-DOF AUV of
+Aguiar & Hespanha, "Trajectory-tracking and path-following of underactuated autonomous vehicles
+with parametric modeling uncertainty", IEEE TAC 52(8), 2007: m11 = 215 kg, m22 = 265 kg,
+m33 = 80 kg m^2, X_u = 70, X_u|u| = 100, Y_v = 100, Y_v|v| = 200, N_r = 50, N_r|r| = 100, extended
+to 5 DOF by body-of-revolution symmetry (heave like sway, pitch like yaw).
+
+Every function here is pure: it returns new values and never modifies its arguments. The scalar
+formulas are written once and evaluated either with :mod:`math` on floats (plant, observer) or with
+CasADi symbols (the MPC problems), so the plant and the prediction models cannot drift apart
+(STYLE.md 7).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from types import ModuleType
+
+import numpy as np
+
+#: Names of the elements of eta, nu and tau, in order (STYLE.md 4).
+ETA_NAMES = ("x", "y", "z", "theta", "psi")
+NU_NAMES = ("u", "v", "w", "q", "r")
+TAU_NAMES = ("tau_u", "tau_v", "tau_w", "tau_q", "tau_r")
+#: Degrees of freedom: the length of eta, nu and tau.
+DOF = 5
+#: Index of each element, e.g. ``eta[THETA]``, ``nu[U]``.
+X, Y, Z, THETA, PSI = range(DOF)
+U, V, W, Q, R = range(DOF)
+#: Indices of the position part of eta (used for the formation error, paper eq. 3).
+POSITION = slice(0, 3)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Rigid-body-plus-added-mass inertia and damping coefficients of one UUV.
+
+    ``mass``: diagonal of M (kg, kg, kg, kg m^2, kg m^2) for (u, v, w, q, r).
+    ``linear_damping``: linear damping coefficients (N s/m or N m s/rad).
+    ``quadratic_damping``: quadratic damping coefficients (N s^2/m^2 or N m s^2/rad^2).
+    """
+
+    mass: tuple[float, float, float, float, float]
+    linear_damping: tuple[float, float, float, float, float]
+    quadratic_damping: tuple[float, float, float, float, float]
+
+    def scaled(self, factors: np.ndarray) -> VehicleParams:
+        """Parameters multiplied element-wise by ``factors`` (shape (15,): mass, lin, quad)."""
+        f = np.asarray(factors, dtype=float)
+        if f.shape != (3 * DOF,):
+            raise ValueError(f"expected 15 scale factors, got shape {f.shape}")
+        return VehicleParams(
+            mass=tuple(float(a * b) for a, b in zip(self.mass, f[0:5], strict=True)),
+            linear_damping=tuple(
+                float(a * b) for a, b in zip(self.linear_damping, f[5:10], strict=True)
+            ),
+            quadratic_damping=tuple(
+                float(a * b) for a, b in zip(self.quadratic_damping, f[10:15], strict=True)
+            ),
+        )
+
+
+#: Nominal parameters (Aguiar & Hespanha 2007, extended to 5 DOF; see the module docstring).
+NOMINAL = VehicleParams(
+    mass=(215.0, 265.0, 265.0, 80.0, 80.0),
+    linear_damping=(70.0, 100.0, 100.0, 50.0, 50.0),
+    quadratic_damping=(100.0, 200.0, 200.0, 100.0, 100.0),
+)
+
+
+def perturbed(params: VehicleParams, fraction: float, rng: np.random.Generator) -> VehicleParams:
+    """Each of the 15 coefficients scaled by an independent draw from U[1 - f, 1 + f].
+
+    This is the "15 % uncertainty in the model parameters" of paper Simulation 2 (f = 0.15);
+    ``rng`` is the vehicle's own seeded generator, so every vehicle gets its own plant.
+    """
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"perturbation fraction must be in [0, 1), got {fraction}")
+    return params.scaled(rng.uniform(1.0 - fraction, 1.0 + fraction, size=3 * DOF))
+
+
+# --- scalar formulas, evaluated with math (floats) or casadi (symbols) ----------------------
+
+
+def kinematics(eta, nu, xp: ModuleType = math) -> list:
+    """eta' = J(eta) nu (paper eqs. 1-2): NED rates of position (m/s), pitch and yaw (rad/s)."""
+    ct, st = xp.cos(eta[THETA]), xp.sin(eta[THETA])
+    cp, sp = xp.cos(eta[PSI]), xp.sin(eta[PSI])
+    u, v, w, q, r = nu[U], nu[V], nu[W], nu[Q], nu[R]
+    return [
+        ct * cp * u - sp * v + st * cp * w,
+        ct * sp * u + cp * v + st * sp * w,
+        -st * u + ct * w,
+        q,
+        r / ct,
+    ]
+
+
+def coriolis_damping(nu, params: VehicleParams, xp: ModuleType = math) -> list:
+    """(C(nu) + D(nu)) nu in the body frame (N, N m).
+
+    C is Fossen's m2c for diagonal M with the roll row and column removed (so nu' C nu = 0);
+    D(nu) = diag(d_lin + d_quad |nu|) (DESIGN.md, "The vehicle model").
+    """
+    m11, m22, m33, m55, m66 = params.mass
+    u, v, w, q, r = nu[U], nu[V], nu[W], nu[Q], nu[R]
+    coriolis = [
+        m33 * w * q - m22 * v * r,
+        m11 * u * r,
+        -m11 * u * q,
+        -m33 * w * u + m11 * u * w,
+        m22 * v * u - m11 * u * v,
+    ]
+    return [
+        coriolis[k] + (params.linear_damping[k] + params.quadratic_damping[k] * xp.fabs(nu[k])) * nu[k]
+        for k in range(DOF)
+    ]
+
+
+def kinetics(nu, tau, params: VehicleParams, tau_d=None, xp: ModuleType = math) -> list:
+    """nu' = M^-1 (tau + tau_d - C(nu) nu - D(nu) nu) (paper eq. 1), body frame."""
+    cd = coriolis_damping(nu, params, xp)
+    if tau_d is None:
+        return [(tau[k] - cd[k]) / params.mass[k] for k in range(DOF)]
+    return [(tau[k] + tau_d[k] - cd[k]) / params.mass[k] for k in range(DOF)]
+
+
+# --- numpy conveniences ---------------------------------------------------------------------
+
+
+def rotation(eta: np.ndarray) -> np.ndarray:
+    """J(eta) of paper eq. 2 as a 5x5 matrix (body velocities to NED rates)."""
+    ct, st = math.cos(eta[THETA]), math.sin(eta[THETA])
+    cp, sp = math.cos(eta[PSI]), math.sin(eta[PSI])
+    out = np.zeros((DOF, DOF))
+    out[0, :3] = (ct * cp, -sp, st * cp)
+    out[1, :3] = (ct * sp, cp, st * sp)
+    out[2, :3] = (-st, 0.0, ct)
+    out[3, 3] = 1.0
+    out[4, 4] = 1.0 / ct
+    return out
+
+
+def rotation_rate(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """dJ/dt along the motion: (dJ/dtheta) theta' + (dJ/dpsi) psi', with theta' = q, psi' = r/cos.
+
+    Used by the observer to turn the world-frame total disturbance of eq. 11 back into a body
+    force (the paper's J S nu term, eq. 12).
+    """
+    ct, st = math.cos(eta[THETA]), math.sin(eta[THETA])
+    cp, sp = math.cos(eta[PSI]), math.sin(eta[PSI])
+    theta_dot, psi_dot = nu[Q], nu[R] / ct
+    d_theta = np.zeros((DOF, DOF))
+    d_theta[0, :3] = (-st * cp, 0.0, ct * cp)
+    d_theta[1, :3] = (-st * sp, 0.0, ct * sp)
+    d_theta[2, :3] = (-ct, 0.0, -st)
+    d_theta[4, 4] = st / ct**2
+    d_psi = np.zeros((DOF, DOF))
+    d_psi[0, :3] = (-ct * sp, -cp, -st * sp)
+    d_psi[1, :3] = (ct * cp, -sp, st * cp)
+    return d_theta * theta_dot + d_psi * psi_dot
+
+
+def coriolis_matrix(nu: np.ndarray, params: VehicleParams) -> np.ndarray:
+    """C(nu) as a 5x5 skew-symmetric matrix (the same terms as :func:`coriolis_damping`)."""
+    m11, m22, m33, _, _ = params.mass
+    u, v, w = nu[U], nu[V], nu[W]
+    c = np.zeros((DOF, DOF))
+    c[U, Q], c[U, R] = m33 * w, -m22 * v
+    c[V, R] = m11 * u
+    c[W, Q] = -m11 * u
+    c[Q, U], c[Q, W] = -m33 * w, m11 * u
+    c[R, U], c[R, V] = m22 * v, -m11 * u
+    return c
+
+
+def derivative(state: np.ndarray, tau: np.ndarray, params: VehicleParams,
+               tau_d: np.ndarray | None = None) -> np.ndarray:
+    """d/dt [eta; nu] of the continuous model (paper eq. 1) with an additive body force tau_d."""
+    eta, nu = state[:DOF], state[DOF:]
+    return np.array(kinematics(eta, nu) + kinetics(nu, tau, params, tau_d))
+
+
+def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: float,
+             substeps: int = 1, tau_d=None) -> np.ndarray:
+    """Integrates [eta; nu] over ``dt`` seconds with ``substeps`` classical RK4 steps.
+
+    ``tau`` is held constant (zero-order hold). ``tau_d`` is either None, a constant body force,
+    or a callable ``tau_d(t, state) -> array`` of time since the start of the step (s).
+    """
+    h = dt / substeps
+    x = np.asarray(state, dtype=float)
+    force = tau_d if callable(tau_d) else (lambda _t, _x: tau_d)
+    for n in range(substeps):
+        t = n * h
+        k1 = derivative(x, tau, params, force(t, x))
+        k2 = derivative(x + 0.5 * h * k1, tau, params, force(t + 0.5 * h, x + 0.5 * h * k1))
+        k3 = derivative(x + 0.5 * h * k2, tau, params, force(t + 0.5 * h, x + 0.5 * h * k2))
+        k4 = derivative(x + h * k3, tau, params, force(t + h, x + h * k3))
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+def euler_eta(eta, nu, dt: float, xp: ModuleType = math) -> list:
+    """eta(s+1) = eta(s) + J(eta(s)) nu(s) T: the outer loop's prediction model f1 (eq. 17)."""
+    rate = kinematics(eta, nu, xp)
+    return [eta[k] + dt * rate[k] for k in range(DOF)]
+
+
+def euler_nu(nu, tau, params: VehicleParams, dt: float, xp: ModuleType = math) -> list:
+    """nu(s+1) = nu(s) + T M^-1 (tau - (C + D) nu): the inner loop's model f2 (eq. 17)."""
+    acc = kinetics(nu, tau, params, None, xp)
+    return [nu[k] + dt * acc[k] for k in range(DOF)]
+
+
+def linearised_nu(nu0: np.ndarray, params: VehicleParams, dt: float):
+    """(A, B, c) with f2(nu, tau) ~= A nu + B tau + c near nu0 (eq. 17 linearised at nu0).
+
+    A = I - T M^-1 d((C + D) nu)/d nu at nu0, B = T M^-1, c = f2(nu0, 0) - A nu0. The Jacobian
+    is analytic: d(C nu)/d nu is computed by differentiating each row of :func:`coriolis_damping`.
+    """
+    nu0 = np.asarray(nu0, dtype=float)
+    m11, m22, m33, _, _ = params.mass
+    u, v, w, q, r = nu0
+    jac = np.array([
+        [0.0, -m22 * r, m33 * q, m33 * w, -m22 * v],
+        [m11 * r, 0.0, 0.0, 0.0, m11 * u],
+        [-m11 * q, 0.0, 0.0, -m11 * u, 0.0],
+        [-m33 * w + m11 * w, 0.0, -m33 * u + m11 * u, 0.0, 0.0],
+        [m22 * v - m11 * v, m22 * u - m11 * u, 0.0, 0.0, 0.0],
+    ])
+    lin = np.asarray(params.linear_damping)
+    quad = np.asarray(params.quadratic_damping)
+    jac += np.diag(lin + 2.0 * quad * np.abs(nu0))
+    minv = 1.0 / np.asarray(params.mass)
+    a = np.eye(DOF) - dt * minv[:, None] * jac
+    b = dt * np.diag(minv)
+    c = np.array(euler_nu(nu0, np.zeros(DOF), params, dt)) - a @ nu0
+    return a, b, c
+
+
+def kinetic_energy(nu: np.ndarray, params: VehicleParams) -> float:
+    """0.5 nu' M nu (J)."""
+    return 0.5 * float(np.dot(np.asarray(params.mass) * nu, nu))
+
+
+def disturbance_eq42(t: float, nu, params: VehicleParams) -> np.ndarray:
+    """The bounded disturbance of paper eq. 42 as a body-frame force (N).
+
+    The paper gives d_i(t) without units. We read it as an acceleration (m/s^2) acting on surge,
+    sway and heave, and apply the force M_true d_i. Read as a force in newtons it would be about
+    0.4 % of the drag at cruise speed and test nothing; read as a velocity increment per step it
+    would need ~270 N of the 350 N available. As an acceleration it needs ~55 N, the same order as
+    the drag at 0.5 m/s: a real test of the observer and the auxiliary law.
+    """
+    u, v, w = nu[U], nu[V], nu[W]
+    accel = (
+        0.25 * u**3 + 0.25 * math.sin(0.05 * t),
+        0.3 * v**3 + 0.2 * math.cos(0.05 * t),
+        0.15 * w**3 + 0.1 * math.sin(0.05 * t + math.pi / 4.0),
+    )
+    m = params.mass
+    return np.array([m[0] * accel[0], m[1] * accel[1], m[2] * accel[2], 0.0, 0.0])

@@ -1,0 +1,465 @@
+"""Scenarios: TOML files loaded into frozen, typed dataclasses by a strict loader (STYLE.md 6).
+
+Every parameter of a run lives in its scenario file, once. An unknown key, a value of the wrong
+type or a bad value raises :class:`ScenarioError`, whose message names the file, the key and the
+problem. ``load("sim2")`` finds a scenario shipped with the package; ``load("my/run.toml")`` a
+file of the user's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+Vec5 = tuple[float, float, float, float, float]
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+#: Node id of the virtual leader UUV_0 (paper section 4).
+LEADER_ID = 0
+#: Largest gap (m) allowed where two segments of the leader's path join.
+JOINT_TOLERANCE_M = 1e-6
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class FesoConfig:
+    """Finite-time extended state observer (paper eq. 13, section 4 gains)."""
+
+    enabled: bool = True
+    a1: float = 0.85
+    b1: float = 0.4
+    b2: float = 0.2
+    b3: float = 0.001
+    #: Euler sub-steps per control period used to integrate the observer.
+    substeps: int = 10
+
+    def check(self, where: str) -> None:
+        if not 2.0 / 3.0 < self.a1 < 1.0:
+            raise ScenarioError(f"{where}.a1: must be in (0.67, 1) (paper eq. 13), got {self.a1}")
+        for name in ("b1", "b2", "b3"):
+            if getattr(self, name) <= 0:
+                raise ScenarioError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
+        if self.b3 >= 2 * self.b1 * self.b2:
+            raise ScenarioError(f"{where}.b3: must be < 2 b1 b2 (Routh-Hurwitz, after eq. 15)")
+        _positive_int(self.substeps, f"{where}.substeps")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The DRMPC of paper section 3 with the section 4 parameters."""
+
+    #: N, prediction horizon in control periods.
+    horizon: int
+    #: H_max, the longest communication interval in control periods (Assumption 1).
+    h_max: int
+    #: hbar >= 1 of eq. 18: the weight 1/hbar of the stage costs inside the interval.
+    hbar: float
+    #: "self": rule (20) picks H; "periodic": H = 1 at every step (Table 1's first row).
+    trigger: Literal["self", "periodic"]
+    #: "held": the velocity reference is held over the interval; "open-loop": the first H moves.
+    interval: Literal["held", "open-loop"]
+    q1: Vec5
+    q1_neighbour: Vec5
+    r1: Vec5
+    #: Terminal weight P1 of E_{i,1} (eq. 18) and level sigma_1 of the terminal set (eq. 19).
+    p1: Vec5
+    sigma1: float
+    #: Weight of the slack that keeps the terminal set constraint soft (see vehicle.outer).
+    terminal_slack_weight: float
+    q2: Vec5
+    q2_neighbour: Vec5
+    r2: Vec5
+    p2: Vec5
+    nu_max: Vec5
+    dnu_max: Vec5
+    tau_max: Vec5
+    #: Rule (20) as V^H <= V^1 + abs + rel * V^1: the margin under which costs count as equal.
+    trigger_tolerance_abs: float
+    trigger_tolerance_rel: float
+    auxiliary_law: bool = True
+    feso: FesoConfig = field(default_factory=FesoConfig)
+
+    def check(self, where: str) -> None:
+        _positive_int(self.horizon, f"{where}.horizon")
+        _positive_int(self.h_max, f"{where}.h_max")
+        if self.h_max > self.horizon:
+            raise ScenarioError(f"{where}.h_max: must not exceed horizon ({self.horizon})")
+        if self.hbar < 1.0:
+            raise ScenarioError(f"{where}.hbar: must be >= 1 (paper eq. 18), got {self.hbar}")
+        for name in ("q1", "q1_neighbour", "r1", "p1", "q2", "q2_neighbour", "r2", "p2"):
+            if any(x < 0 for x in getattr(self, name)):
+                raise ScenarioError(f"{where}.{name}: weights must be >= 0")
+        for name in ("nu_max", "dnu_max", "tau_max"):
+            if any(x <= 0 for x in getattr(self, name)):
+                raise ScenarioError(f"{where}.{name}: bounds must be positive")
+        if self.nu_max[3] >= math.pi / 2:
+            raise ScenarioError(f"{where}.nu_max: pitch rate bound must be < pi/2")
+        for name in ("sigma1", "terminal_slack_weight", "trigger_tolerance_abs",
+                     "trigger_tolerance_rel"):
+            if getattr(self, name) < 0:
+                raise ScenarioError(f"{where}.{name}: must be >= 0")
+        self.feso.check(f"{where}.feso")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The true plants the ocean integrates."""
+
+    #: Fraction f: every model coefficient is scaled by U[1-f, 1+f] (paper Simulation 2: 0.15).
+    perturbation: float = 0.0
+    disturbance: Literal["none", "eq42"] = "none"
+    #: RK4 sub-steps per control period.
+    substeps: int = 4
+    #: Thrust applied to a vehicle that sent no command for a step: zero it or hold the last.
+    silent_thrust: Literal["zero", "hold"] = "zero"
+
+    def check(self, where: str) -> None:
+        if not 0.0 <= self.perturbation < 1.0:
+            raise ScenarioError(f"{where}.perturbation: must be in [0, 1)")
+        _positive_int(self.substeps, f"{where}.substeps")
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """The acoustic channel (DESIGN.md section 3)."""
+
+    #: T_max: the longest delay in control periods (Assumption 1; paper section 4: 5).
+    t_max: int
+    #: Delays are drawn uniformly from min_delay..t_max steps, per packet and link.
+    min_delay: int = 1
+    #: Bernoulli loss probability per packet and link.
+    loss: float = 0.0
+
+    def check(self, where: str) -> None:
+        _positive_int(self.t_max, f"{where}.t_max")
+        _positive_int(self.min_delay, f"{where}.min_delay")
+        if self.min_delay > self.t_max:
+            raise ScenarioError(f"{where}.min_delay: must not exceed t_max ({self.t_max})")
+        if not 0.0 <= self.loss < 1.0:
+            raise ScenarioError(f"{where}.loss: must be in [0, 1)")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of the leader's path, valid until ``until_s`` (s, absolute sim time).
+
+    ``helix``: x = cx + radius sin(omega t + phase), y = cy + radius cos(omega t + phase),
+    z = z0 + z_rate t (paper eqs. 41, 43, 45). ``line``: p = start + velocity (t - t_start)
+    (eqs. 44, 46), with t_start the end of the previous segment (0 for the first).
+    """
+
+    kind: Literal["helix", "line"]
+    until_s: float
+    center: Vec2 = (0.0, 0.0)
+    radius: float = 0.0
+    omega: float = 0.0
+    phase: float = 0.0
+    z0: float = 0.0
+    z_rate: float = 0.0
+    start: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Vec3 = (0.0, 0.0, 0.0)
+
+    def position(self, t: float, t_start: float) -> tuple[float, float, float]:
+        """NED position (m) at absolute time ``t`` (s); ``t_start`` is where the segment begins."""
+        if self.kind == "helix":
+            a = self.omega * t + self.phase
+            return (self.center[0] + self.radius * math.sin(a),
+                    self.center[1] + self.radius * math.cos(a), self.z0 + self.z_rate * t)
+        dt = t - t_start
+        return tuple(p + v * dt for p, v in zip(self.start, self.velocity, strict=True))
+
+    def velocity_at(self, t: float) -> tuple[float, float, float]:
+        """NED velocity (m/s) at absolute time ``t`` (s)."""
+        if self.kind == "helix":
+            a = self.omega * t + self.phase
+            rw = self.radius * self.omega
+            return (rw * math.cos(a), -rw * math.sin(a), self.z_rate)
+        return self.velocity
+
+    def check(self, where: str) -> None:
+        if self.kind == "helix" and (self.radius <= 0 or self.omega == 0):
+            raise ScenarioError(f"{where}: a helix needs radius > 0 and omega != 0")
+        if self.kind == "line" and math.hypot(*self.velocity) == 0:
+            raise ScenarioError(f"{where}.velocity: a line needs a non-zero velocity")
+
+
+@dataclass(frozen=True)
+class LeaderConfig:
+    """The virtual leader UUV_0 and its reference path; beyond the last segment it goes on."""
+
+    segments: tuple[Segment, ...]
+
+
+@dataclass(frozen=True)
+class Follower:
+    """Follower UUV_i: its offset Delta_i from the leader (eq. 3) and optional start pose."""
+
+    id: int
+    offset: Vec5
+    #: Initial eta; when omitted it is drawn (seeded) from the fleet's start box.
+    initial_eta: Vec5 | None = None
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    followers: tuple[Follower, ...]
+    #: Directed edges [j, i]: UUV_i hears UUV_j (paper section 2.2). Node 0 is the leader.
+    edges: tuple[tuple[int, int], ...]
+    #: Box the initial positions are drawn from, on the surface (z = 0), at rest (paper sec. 4).
+    initial_x: Vec2 = (-20.0, -5.0)
+    initial_y: Vec2 = (40.0, 60.0)
+    initial_psi: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    seed: int
+    #: T, the control period (s).
+    dt_s: float
+    duration_s: float
+    controller: ControllerConfig
+    plant: PlantConfig
+    channel: ChannelConfig
+    leader: LeaderConfig
+    fleet: FleetConfig
+
+    @property
+    def steps(self) -> int:
+        """Number of control periods in the run."""
+        return int(round(self.duration_s / self.dt_s))
+
+    @property
+    def follower_ids(self) -> tuple[int, ...]:
+        return tuple(f.id for f in self.fleet.followers)
+
+    def follower(self, i: int) -> Follower:
+        for f in self.fleet.followers:
+            if f.id == i:
+                return f
+        raise KeyError(f"no follower {i} in scenario {self.name!r}")
+
+    def neighbours(self, i: int) -> tuple[int, ...]:
+        """N_i = {j : j -> i}: the nodes UUV_i hears, sorted (paper section 2.2)."""
+        return tuple(sorted(j for j, k in self.fleet.edges if k == i))
+
+    def listeners(self, j: int) -> tuple[int, ...]:
+        """The nodes that hear UUV_j, sorted."""
+        return tuple(sorted(k for s, k in self.fleet.edges if s == j))
+
+    def check(self, where: str = "scenario") -> None:
+        if self.dt_s <= 0:
+            raise ScenarioError(f"dt_s: the control period must be positive, got {self.dt_s}")
+        if self.duration_s <= 0:
+            raise ScenarioError(f"duration_s: must be positive, got {self.duration_s}")
+        if self.seed < 0:
+            raise ScenarioError(f"seed: must be >= 0, got {self.seed}")
+        self.controller.check("controller")
+        self.plant.check("plant")
+        self.channel.check("channel")
+        _check_leader(self.leader)
+        _check_fleet(self.fleet)
+
+
+def _positive_int(value: int, where: str) -> None:
+    if value < 1:
+        raise ScenarioError(f"{where}: must be >= 1, got {value}")
+
+
+def _check_leader(leader: LeaderConfig) -> None:
+    if not leader.segments:
+        raise ScenarioError("leader.segments: the path needs at least one segment")
+    previous = 0.0
+    for n, seg in enumerate(leader.segments):
+        seg.check(f"leader.segments[{n}]")
+        if seg.until_s <= previous:
+            raise ScenarioError(f"leader.segments[{n}].until_s: must be after {previous}")
+        if n > 0:
+            before = leader.segments[n - 1]
+            end = before.position(previous, _start_time(leader.segments, n - 1))
+            gap = math.dist(end, seg.position(previous, previous))
+            if gap > JOINT_TOLERANCE_M:
+                raise ScenarioError(f"leader.segments[{n}]: starts {gap:.3g} m away from where "
+                                    f"segment {n - 1} ends at t = {previous} s (the path must "
+                                    f"be continuous)")
+        previous = seg.until_s
+
+
+def _start_time(segments, n: int) -> float:
+    return 0.0 if n == 0 else segments[n - 1].until_s
+
+
+def _check_fleet(fleet: FleetConfig) -> None:
+    ids = [f.id for f in fleet.followers]
+    if not ids:
+        raise ScenarioError("fleet.followers: at least one follower is needed")
+    for n, i in enumerate(ids):
+        if i <= LEADER_ID:
+            raise ScenarioError(f"fleet.followers[{n}].id: follower ids start at 1, got {i}")
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(f"fleet.followers: duplicate follower id in {ids}")
+    nodes = {LEADER_ID, *ids}
+    for n, (j, i) in enumerate(fleet.edges):
+        if j not in nodes or i not in nodes:
+            raise ScenarioError(f"fleet.edges[{n}]: edge [{j}, {i}] names a vehicle that "
+                                f"does not exist (nodes are {sorted(nodes)})")
+        if i == j:
+            raise ScenarioError(f"fleet.edges[{n}]: self-loop [{j}, {i}]")
+        if i == LEADER_ID:
+            raise ScenarioError(f"fleet.edges[{n}]: the virtual leader hears nobody")
+    if len(set(fleet.edges)) != len(fleet.edges):
+        raise ScenarioError("fleet.edges: duplicate edge")
+    reached, frontier = {LEADER_ID}, [LEADER_ID]
+    while frontier:
+        j = frontier.pop()
+        for s, i in fleet.edges:
+            if s == j and i not in reached:
+                reached.add(i)
+                frontier.append(i)
+    missing = sorted(nodes - reached)
+    if missing:
+        raise ScenarioError(f"fleet.edges: no directed spanning tree rooted at the leader: "
+                            f"followers {missing} are not reachable from node 0")
+    for name in ("initial_x", "initial_y"):
+        lo, hi = getattr(fleet, name)
+        if lo > hi:
+            raise ScenarioError(f"fleet.{name}: lower bound {lo} above upper bound {hi}")
+
+
+# --- the strict loader ------------------------------------------------------------------------
+
+
+def _convert(value, tp, key: str):
+    """Converts a TOML value to the annotated type ``tp``; raises ScenarioError naming ``key``."""
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            raise ScenarioError(f"{key}: must be one of {list(choices)}, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(value, args[0], key)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{key}: expected a table, got {type(value).__name__}")
+        return _build(tp, value, key)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ScenarioError(f"{key}: expected an array, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{key}[{n}]") for n, v in enumerate(value))
+        if len(value) != len(args):
+            raise ScenarioError(f"{key}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(v, a, f"{key}[{n}]") for n, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{key}: must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported annotation {tp!r} for {key}")  # a bug here, not in the file
+
+
+def _build(cls, table: dict, prefix: str):
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name in table:
+        if name not in fields:
+            where = f"{prefix}.{name}" if prefix else name
+            raise ScenarioError(f"{where}: unknown key (known: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for name, f in fields.items():
+        where = f"{prefix}.{name}" if prefix else name
+        if name in table:
+            kwargs[name] = _convert(table[name], hints[name], where)
+        elif (f.default is dataclasses.MISSING
+              and f.default_factory is dataclasses.MISSING):  # type: ignore[misc]
+            raise ScenarioError(f"{where}: missing key")
+    return cls(**kwargs)
+
+
+def from_dict(table: dict, source: str = "<dict>") -> Scenario:
+    """Builds and checks a Scenario from a parsed TOML table; errors name ``source``."""
+    try:
+        scenario = _build(Scenario, table, "")
+        scenario.check()
+    except ScenarioError as err:
+        raise ScenarioError(f"{source}: {err}") from None
+    return scenario
+
+
+def shipped() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    folder = resources.files("uuvsim") / "scenarios"
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def resolve(name_or_path: str) -> Path:
+    """The file behind ``--scenario NAME|PATH``."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{name_or_path}: no such scenario file")
+        return path
+    candidate = Path(str(resources.files("uuvsim") / "scenarios" / f"{name_or_path}.toml"))
+    if not candidate.is_file():
+        raise ScenarioError(f"{name_or_path}: no such scenario (shipped: {', '.join(shipped())})")
+    return candidate
+
+
+def load(name_or_path: str) -> Scenario:
+    """Loads a shipped scenario by name, or a TOML file by path."""
+    path = resolve(name_or_path)
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path}: not valid TOML: {err}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ScenarioError(f"{path}: cannot read: {err}") from None
+    return from_dict(table, str(path))
+
+
+def with_overrides(scenario: Scenario, seed: int | None = None,
+                   duration_s: float | None = None) -> Scenario:
+    """The scenario with the command line's --seed and --duration applied, and checked."""
+    changes = {}
+    if seed is not None:
+        changes["seed"] = seed
+    if duration_s is not None:
+        if duration_s > scenario.duration_s:
+            raise ScenarioError(f"--duration {duration_s}: longer than the scenario's "
+                                f"{scenario.duration_s} s")
+        changes["duration_s"] = duration_s
+    out = dataclasses.replace(scenario, **changes)
+    try:
+        out.check()
+    except ScenarioError as err:
+        raise ScenarioError(f"{scenario.name}: {err}") from None
+    return out
+

@@ -1,0 +1,101 @@
+"""Every stream of the co-simulation, its key expression, its message kind and who may send it.
+
+Keys are namespaced by run id: ``uuvf/<run>/<stream>[/<id>]`` (DESIGN.md section 5), so parallel
+runs on one machine never see each other. For a per-vehicle stream the id in the key is the
+vehicle the message is about, and the envelope's ``id`` must equal it; a receiver checks both that
+and the sender's role (:func:`check`). Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from uuvsim import codec
+
+PREFIX = "uuvf"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+@dataclass(frozen=True)
+class Stream:
+    name: str
+    kind: type
+    roles: tuple[str, ...]
+    #: True: the key ends in a vehicle id (``state/3``); False: one key for the run.
+    per_id: bool
+
+
+STATE = Stream("state", codec.State, ("ocean",), True)
+COMMAND = Stream("cmd", codec.Command, ("vehicle",), True)
+TX = Stream("tx", codec.Tx, ("vehicle", "leader"), True)
+INBOX = Stream("rx", codec.Inbox, ("channel",), True)
+TELEMETRY = Stream("telemetry", codec.Telemetry, ("vehicle",), True)
+CLOCK = Stream("clock", codec.Clock, ("ocean",), False)
+PLANT = Stream("plant", codec.PlantTruth, ("ocean",), False)
+CHANNEL = Stream("channel", codec.ChannelReport, ("channel",), False)
+#: Requests to the supervisor (kill, restart, status, ...) and its orders to processes.
+CONTROL = Stream("control", codec.Control, ("supervisor",), False)
+STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, CONTROL)
+_BY_NAME = {s.name: s for s in STREAMS}
+#: Liveliness tokens: ``uuvf/<run>/alive/<role>/<id>/<incarnation>``.
+ALIVE = "alive"
+#: Queryables: the supervisor answers fault commands; the ocean and channel agree join steps.
+SUPERVISOR_QUERY = "supervisor"
+JOIN_QUERY = "join"
+
+
+def check_run_id(run: str) -> str:
+    if not _RUN_ID.match(run):
+        raise ValueError(f"run id {run!r}: use 1-64 letters, digits, '_', '-' or '.'")
+    return run
+
+
+class Keys:
+    """Key expressions of one run."""
+
+    def __init__(self, run: str):
+        self.run = check_run_id(run)
+        self.base = f"{PREFIX}/{run}"
+
+    def key(self, stream: Stream, ident: int | None = None) -> str:
+        if stream.per_id != (ident is not None):
+            raise ValueError(f"stream {stream.name}: per_id={stream.per_id}, ident={ident}")
+        return f"{self.base}/{stream.name}" + (f"/{ident}" if ident is not None else "")
+
+    def all(self, stream: Stream) -> str:
+        """The key expression matching every key of ``stream``."""
+        return f"{self.base}/{stream.name}" + ("/*" if stream.per_id else "")
+
+    def alive(self, role: str = "*", ident: int | str = "*", incarnation: str = "*") -> str:
+        return f"{self.base}/{ALIVE}/{role}/{ident}/{incarnation}"
+
+    def query(self, name: str) -> str:
+        return f"{self.base}/{name}"
+
+    def parse(self, key: str) -> tuple[Stream, int | None]:
+        """The stream and id of a key of this run; ValueError for anything else."""
+        if not key.startswith(self.base + "/"):
+            raise ValueError(f"key {key!r} is not in run {self.run!r}")
+        parts = key[len(self.base) + 1:].split("/")
+        stream = _BY_NAME.get(parts[0])
+        if stream is None:
+            raise ValueError(f"key {key!r}: unknown stream")
+        if stream.per_id:
+            if len(parts) != 2 or not parts[1].isdigit() or len(parts[1]) > 6:
+                raise ValueError(f"key {key!r}: expected {stream.name}/<id>")
+            return stream, int(parts[1])
+        if len(parts) != 1:
+            raise ValueError(f"key {key!r}: unexpected suffix")
+        return stream, None
+
+
+def check(stream: Stream, ident: int | None, message: codec.Message) -> None:
+    """Raises CodecError unless ``message`` may travel on ``stream`` (kind, role, spoofed id)."""
+    if not isinstance(message.body, stream.kind):
+        raise codec.CodecError(f"{stream.name}: kind {message.kind!r} does not belong here")
+    if message.role not in stream.roles:
+        raise codec.CodecError(f"{stream.name}: role {message.role!r} may not send here")
+    if ident is not None and message.id != ident:
+        raise codec.CodecError(f"{stream.name}/{ident}: sender id {message.id} does not "
+                               f"match the key (spoofed)")

@@ -1,0 +1,250 @@
+"""The DRMPC controller of one follower UUV_i (paper section 3, Fig. 2), as a pure step function.
+
+Per control step k, given the measured eta, nu and the packets the channel delivered:
+
+1. the FESO (eq. 13) takes the new measurement and the thrust applied over the last step;
+2. at a trigger step (t_k^i), the outer NMPC (eqs. 18-19) is solved for H = 1, then H_max,
+   H_max - 1, ... until rule (20) accepts one (so only as many solves as needed for the max);
+   the optimal eta and nu predictions are broadcast (eqs. 6-7) and the next trigger is at
+   k + H*; the periodic baseline triggers at every step with H = 1;
+3. every step, the inner RMPC (eqs. 21-22) tracks the outer loop's velocity plan, with the
+   auxiliary law (eqs. 23-25) and the FESO compensation, saturated to tau_max.
+
+A failed outer solve falls back to the shifted previous plan (the candidate sequence of eq. 30,
+padded by holding its last velocity); a failed inner solve to the shifted previous thrust plan.
+Both are counted and reported. Before the first packet that carries the leader's reference
+arrives, the vehicle holds still and broadcasts nothing.
+
+No zenoh and no rerun here: the in-process runner and the vehicle process both call
+:meth:`DrmpcController.step`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.codec import Packet
+from uuvsim.scenario import LEADER_ID, Scenario
+from vehicle import inner, outer
+from vehicle.feso import Feso
+from vehicle.neighbours import NeighbourTable, shifted
+
+#: The nominal velocity is reset to the measured one when they drift further apart (m/s, rad/s).
+TUBE_RESET = 0.5
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What the controller produced at one step."""
+
+    tau: np.ndarray
+    packet: Packet | None
+    triggered: bool
+    interval: int
+    fallback: bool
+    nu_ref: np.ndarray
+    disturbance: np.ndarray
+    solve_ms: tuple[float, float]
+
+
+class DrmpcController:
+    """Self-triggered DRMPC of follower ``ident`` in ``scenario``."""
+
+    def __init__(self, scenario: Scenario, ident: int):
+        self.scenario = scenario
+        self.ident = ident
+        c = scenario.controller
+        self.config = c
+        self.dt = scenario.dt_s
+        self.n = c.horizon
+        self.h_max = 1 if c.trigger == "periodic" else c.h_max
+        self.offset = np.asarray(scenario.follower(ident).offset, dtype=float)
+        self.senders = scenario.neighbours(ident)
+        self.followers_heard = tuple(j for j in self.senders if j != LEADER_ID)
+        self.offsets = {f.id: np.asarray(f.offset, dtype=float)
+                        for f in scenario.fleet.followers}
+        self.offsets[LEADER_ID] = np.zeros(model.DOF)
+        params = model.NOMINAL  # the controller knows only the nominal model (eq. 17)
+        self.params = params
+        self.outer = outer.OuterNmpc(c, self.dt, self.offset,
+                                     [self.offsets[j] for j in self.followers_heard])
+        self.inner = inner.InnerRmpc(c, params, self.dt, len(self.followers_heard))
+        self.feso = Feso(c.feso, params, self.dt)
+        self.table = NeighbourTable(self.senders, scenario.channel.t_max)
+        a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
+        self.kappa = inner.auxiliary_gain(a, b, c)
+        self._tau_max = np.asarray(c.tau_max)
+        self.started = False
+
+    # --- life cycle --------------------------------------------------------------------------
+
+    def reset(self, step: int, eta: np.ndarray, nu: np.ndarray) -> None:
+        """(Re)starts at ``step`` from the true state, with no neighbour information."""
+        self.feso.reset(eta, nu)
+        self.table.forget()
+        self.nu_bar = np.array(nu, dtype=float)
+        self.tau_prev = np.zeros(model.DOF)
+        self.plan_nu: np.ndarray | None = None   # nu*(s | t_k), s = 0..N-1
+        self.plan_step = step                    # t_k, the last trigger step
+        self.next_trigger = step
+        self.interval = 1
+        self.tau_plan: np.ndarray | None = None
+        self.started = True
+        self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
+                         "outer_solves": 0}
+
+    # --- references --------------------------------------------------------------------------
+
+    def _align_yaw(self, seq: np.ndarray, psi: float) -> np.ndarray:
+        """Shifts a predicted yaw sequence by 2 pi k to lie nearest the vehicle's own yaw."""
+        out = seq.copy()
+        out[:, model.PSI] += 2 * math.pi * round((psi - seq[0, model.PSI]) / (2 * math.pi))
+        return out
+
+    def leader_reference(self, step: int, psi: float) -> np.ndarray | None:
+        """eta_0(s), s = 0..N: from the leader's packet when UUV_i hears it, else the mean of
+        the neighbours' predictions minus their offsets (DESIGN.md section 3). Stale packets
+        still serve here (better an old reference than none); None before any packet."""
+        sources = [LEADER_ID] if LEADER_ID in self.table.newest else sorted(self.table.newest)
+        refs = []
+        for j in sources:
+            eta, _ = shifted(self.table.newest[j], step, self.n, self.dt)
+            refs.append(self._align_yaw(eta - self.offsets[j], psi))
+        return np.mean(refs, axis=0) if refs else None
+
+    def neighbour_predictions(self, step: int, psi: float):
+        """Per follower neighbour slot: (eta_j(0..N), nu_j(0..N)) if fresh, else None."""
+        out = []
+        for j in self.followers_heard:
+            p = self.table.fresh(j, step)
+            if p is None:
+                out.append(None)
+                continue
+            eta, nu = shifted(p, step, self.n, self.dt)
+            out.append((self._align_yaw(eta, psi), nu))
+        return out
+
+    # --- the step ----------------------------------------------------------------------------
+
+    def step(self, k: int, eta: np.ndarray, nu: np.ndarray, packets) -> StepOutput:
+        """One control period: returns the thrust to hold over [kT, (k+1)T) and the broadcast."""
+        if not self.started:
+            self.reset(k, eta, nu)
+        else:
+            self.feso.update(eta, self.tau_prev)
+        self.table.receive(packets)
+        packet, triggered, fallback = None, False, False
+        outer_ms = 0.0
+        if k >= self.next_trigger:
+            t0 = time.perf_counter()
+            ref = self.leader_reference(k, eta[model.PSI])
+            if ref is not None:
+                triggered = True
+                packet, fallback = self._trigger(k, eta, nu, ref)
+            outer_ms = 1e3 * (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        tau, inner_failed, nu_ref = self._inner(k, nu)
+        inner_ms = 1e3 * (time.perf_counter() - t0)
+        self.tau_prev = tau
+        return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
+                          fallback=fallback or inner_failed, nu_ref=nu_ref,
+                          disturbance=self._disturbance(), solve_ms=(outer_ms, inner_ms))
+
+    def _disturbance(self) -> np.ndarray:
+        if not self.config.feso.enabled:
+            return np.zeros(model.DOF)
+        return self.feso.body_disturbance()
+
+    def _trigger(self, k: int, eta, nu, ref) -> tuple[Packet, bool]:
+        c = self.config
+        nbs = self.neighbour_predictions(k, eta[model.PSI])
+        nb_eta = [None if nb is None else nb[0] for nb in nbs]
+        plan = self._shifted_plan(k)
+        # nu(-1) of eq. 18 is the measured velocity, clipped into the box of eq. 19 so that
+        # the problem stays feasible when a disturbance has pushed the vehicle beyond nu_max.
+        nu_prev = np.clip(nu, -np.asarray(c.nu_max), np.asarray(c.nu_max))
+        x0 = self.outer.initial_guess(eta, nu_prev, plan)
+        solutions = {}
+
+        def attempt(h: int) -> None:
+            self.counters["outer_solves"] += 1
+            solutions[h] = self.outer.solve(h, eta, nu_prev, ref, nb_eta, x0)
+
+        attempt(1)
+        chosen = 1
+        if solutions[1].ok:
+            for h in range(self.h_max, 1, -1):
+                attempt(h)
+                costs = {1: solutions[1].cost, h: solutions[h].cost}
+                if outer.choose_interval(costs, c.trigger_tolerance_abs,
+                                         c.trigger_tolerance_rel) == h:
+                    chosen = h
+                    break
+        best = solutions[chosen]
+        fallback = not best.ok
+        if fallback:
+            self.counters["outer_fallbacks"] += 1
+            nu_plan = plan if plan is not None else np.tile(nu, (self.n, 1))
+            eta_plan = _roll_out(eta, nu_plan, self.dt)
+        else:
+            nu_plan, eta_plan = best.nu, best.eta
+        self.plan_nu = nu_plan
+        self.plan_step = k
+        self.interval = chosen
+        self.next_trigger = k + chosen
+        self.counters["broadcasts"] += 1
+        return Packet(sender=self.ident, sent_step=k, interval=chosen, eta=eta_plan,
+                      nu=nu_plan), fallback
+
+    def _shifted_plan(self, k: int) -> np.ndarray | None:
+        """The previous plan shifted to step k, its last velocity held (eq. 30's candidate)."""
+        if self.plan_nu is None:
+            return None
+        age = k - self.plan_step
+        idx = np.minimum(np.arange(self.n) + age, self.n - 1)
+        return self.plan_nu[idx]
+
+    def _inner(self, k: int, nu: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
+        c = self.config
+        if self.plan_nu is None:
+            nu_ref = np.zeros((self.n + 1, model.DOF))   # no reference yet: hold still
+        else:
+            age = k - self.plan_step
+            idx = np.minimum(np.arange(self.n + 1) + age, self.n - 1)
+            nu_ref = self.plan_nu[idx]
+        neighbour_nu = [None if nb is None else nb[1]
+                        for nb in self.neighbour_predictions(k, 0.0)]
+        if np.max(np.abs(self.nu_bar - nu)) > TUBE_RESET:
+            self.nu_bar = np.array(nu, dtype=float)
+        if c.feso.enabled:
+            comp = -np.clip(self.feso.body_disturbance(), -inner.COMPENSATION_SHARE * self._tau_max,
+                            inner.COMPENSATION_SHARE * self._tau_max)
+        else:
+            comp = np.zeros(model.DOF)
+        tau_bar, ok = self.inner.solve(self.nu_bar, nu_ref, neighbour_nu, comp)
+        if not ok:
+            self.counters["inner_fallbacks"] += 1
+            if self.tau_plan is not None:
+                tau_bar = np.vstack([self.tau_plan[1:], self.tau_plan[-1:]])
+            else:
+                tau_bar = np.zeros((self.n, model.DOF))
+        self.tau_plan = tau_bar
+        tau = tau_bar[0] + comp
+        if c.auxiliary_law:
+            tau = tau + self.kappa @ (self.nu_bar - nu)
+        tau = np.clip(tau, -self._tau_max, self._tau_max)
+        self.nu_bar = np.array(model.euler_nu(self.nu_bar, tau_bar[0], self.params, self.dt))
+        return tau, not ok, nu_ref[0]
+
+
+def _roll_out(eta0: np.ndarray, nu_plan: np.ndarray, dt: float) -> np.ndarray:
+    """eta(0..N) of a velocity plan through f1 (eq. 17)."""
+    out = [np.asarray(eta0, dtype=float)]
+    for nu_s in nu_plan:
+        out.append(np.array(model.euler_eta(out[-1], nu_s, dt)))
+    return np.vstack(out)

@@ -1,0 +1,95 @@
+"""Finite-time extended state observer (FESO) of paper eq. 13 (pure core).
+
+It observes the model in the coordinates of eq. 11, eta' = omega, omega' = J M^-1 (tau - h(nu))
++ X with omega = J(eta) nu (NED rates), from the measured eta alone, and estimates the total
+disturbance X (NED, m/s^2 and rad/s^2): parameter error, external forces and the J' nu term.
+
+Two readings of eq. 13 as printed:
+
+- its second and third lines use sig(e2) and sig(e3), but omega and X are not measured; the
+  proof (eq. 14) uses e1 throughout, and so do we: every correction term is driven by
+  e1 = eta_hat - eta;
+- "J M^-1 J h(omega) omega" mixes frames; we use the consistent J M^-1 (C(nu_hat) + D(nu_hat))
+  nu_hat with nu_hat = J^-1 omega_hat (nominal parameters).
+
+:meth:`Feso.body_disturbance` turns X_hat into the body-frame force it stands for,
+tau_d = M J^-1 (X_hat - J' nu_hat), which the inner loop cancels.
+
+Discretisation: sampled data (see :meth:`Feso.update`), explicit Euler with ``substeps``
+sub-steps per control period; tau is held.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.scenario import FesoConfig
+
+
+def sig(e: np.ndarray, a: float) -> np.ndarray:
+    """sig^a(e) = sign(e) |e|^a, element-wise (paper notation)."""
+    return np.sign(e) * np.abs(e) ** a
+
+
+class Feso:
+    """The observer of one vehicle; :meth:`update` advances it by one control period."""
+
+    def __init__(self, config: FesoConfig, params: model.VehicleParams, dt: float):
+        self.config = config
+        self.params = params
+        self.dt = dt
+        self.a1 = config.a1
+        self.a2 = 2.0 * config.a1 - 1.0  # paper eq. 13: a2 = 2 a1 - 1
+        self.a3 = 3.0 * config.a1 - 2.0  # a3 = 3 a1 - 2
+        self._minv = 1.0 / np.asarray(params.mass)
+        self.eta_hat = np.zeros(model.DOF)
+        self.omega_hat = np.zeros(model.DOF)
+        self.x_hat = np.zeros(model.DOF)
+        self._e1 = np.zeros(model.DOF)
+
+    def reset(self, eta: np.ndarray, nu: np.ndarray) -> None:
+        """Starts from the measured pose and velocity, with no disturbance estimate."""
+        self.eta_hat = np.array(eta, dtype=float)
+        self.omega_hat = model.rotation(self.eta_hat) @ np.asarray(nu, dtype=float)
+        self.x_hat = np.zeros(model.DOF)
+        self._e1 = np.zeros(model.DOF)
+
+    def nu_hat(self) -> np.ndarray:
+        """Estimated body velocity nu_hat = J(eta_hat)^-1 omega_hat."""
+        return np.linalg.solve(model.rotation(self.eta_hat), self.omega_hat)
+
+    def update(self, eta: np.ndarray, tau: np.ndarray) -> None:
+        """Advances one period under the thrust ``tau`` held over it, then takes the new
+        measurement ``eta`` (sampled at the period's end).
+
+        Sampled-data form of eq. 13: the innovation e1 = eta_hat - eta is formed at each sample
+        and held over the next period, while the model part is integrated with sub-steps.
+        Comparing a moving eta_hat with a held measurement inside the period would read the
+        vehicle's own motion during the period as a disturbance.
+        """
+        c = self.config
+        h = self.dt / c.substeps
+        tau = np.asarray(tau, dtype=float)
+        e1 = self._e1
+        sig1 = sig(e1, self.a1)  # = rho e1, with rho = |e1|^(a1 - 1)
+        corr_eta = -c.b1 * (sig1 + e1)
+        corr_omega = -c.b2 * (sig(e1, self.a2) + sig1)
+        corr_x = -c.b3 * (sig(e1, self.a3) + sig1)
+        for _ in range(c.substeps):
+            j = model.rotation(self.eta_hat)
+            nu_hat = np.linalg.solve(j, self.omega_hat)
+            h_nu = np.array(model.coriolis_damping(nu_hat, self.params))
+            d_eta = self.omega_hat + corr_eta
+            d_omega = self.x_hat + j @ (self._minv * (tau - h_nu)) + corr_omega
+            self.eta_hat = self.eta_hat + h * d_eta
+            self.omega_hat = self.omega_hat + h * d_omega
+            self.x_hat = self.x_hat + h * corr_x
+        self._e1 = self.eta_hat - np.asarray(eta, dtype=float)
+
+    def body_disturbance(self) -> np.ndarray:
+        """The estimate as a body-frame force (N, N m): M J^-1 (X_hat - J' nu_hat)."""
+        nu_hat = self.nu_hat()
+        jdot_nu = model.rotation_rate(self.eta_hat, nu_hat) @ nu_hat
+        return np.asarray(self.params.mass) * np.linalg.solve(
+            model.rotation(self.eta_hat), self.x_hat - jdot_nu)

@@ -1,0 +1,74 @@
+"""Neighbour information of paper section 3.1: the newest packet per sender, aged and extended.
+
+UUV_i keeps, per sender j, only the newest packet received (t_k^ij = max{t_l^j < t_k^i}) and
+uses it at step k shifted by its age a = k - sent_step: eta_j(s | k) = eta_j^b(s + a | sent).
+
+Beyond the broadcast horizon eq. 9 pads with zeros; a zero pose in a formation cost would pull
+the vehicle towards the NED origin, so instead we extrapolate: the last predicted pose is rolled
+on with the last predicted body velocity through f1 (eq. 17). On the helices and lines of the
+paper's paths a constant body velocity is exact.
+
+A packet is *fresh* while its age is at most its sender's interval plus T_max: the sender
+promised its next packet within ``interval`` steps and the channel delivers within T_max, so an
+older one means the sender is silent (crashed, hung or out of range).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.codec import Packet
+
+
+def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(eta(s), s = 0..length, nu(s), s = 0..length) of ``packet`` as seen at ``step``."""
+    age = step - packet.sent_step
+    if age < 0:
+        raise ValueError(f"packet from step {packet.sent_step} used at earlier step {step}")
+    n_eta, n_nu = packet.eta.shape[0], packet.nu.shape[0]
+    eta = np.empty((length + 1, model.DOF))
+    nu = np.empty((length + 1, model.DOF))
+    last_nu = packet.nu[-1]
+    pose = packet.eta[-1]
+    for s in range(length + 1):
+        idx = s + age
+        nu[s] = packet.nu[idx] if idx < n_nu else last_nu
+        if idx < n_eta:
+            eta[s] = packet.eta[idx]
+        else:
+            if s == 0:  # the whole window lies beyond the horizon: roll from its end
+                for _ in range(idx - (n_eta - 1)):
+                    pose = np.array(model.euler_eta(pose, last_nu, dt))
+            else:
+                pose = np.array(model.euler_eta(eta[s - 1], last_nu, dt))
+            eta[s] = pose
+    return eta, nu
+
+
+class NeighbourTable:
+    """The newest packet of each sender UUV_i hears."""
+
+    def __init__(self, senders: tuple[int, ...], t_max: int):
+        self.senders = senders
+        self.t_max = t_max
+        self.newest: dict[int, Packet] = {}
+
+    def receive(self, packets) -> None:
+        """Keeps the newest packet per sender; ignores senders UUV_i does not hear."""
+        for p in packets:
+            if p.sender not in self.senders:
+                continue
+            old = self.newest.get(p.sender)
+            if old is None or p.sent_step > old.sent_step:
+                self.newest[p.sender] = p
+
+    def forget(self) -> None:
+        self.newest.clear()
+
+    def fresh(self, sender: int, step: int) -> Packet | None:
+        """The newest packet of ``sender`` if it is still fresh at ``step`` (module docstring)."""
+        p = self.newest.get(sender)
+        if p is None or step - p.sent_step > p.interval + self.t_max:
+            return None
+        return p
