@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from uuvsim.codec import Packet
-from uuvsim.model import DOF, PSI, R, THETA, U
+from uuvsim.model import DOF, PSI, THETA, R, U
 from uuvsim.scenario import LEADER_ID, LeaderConfig, Segment
 
 

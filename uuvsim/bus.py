@@ -215,6 +215,12 @@ class Mailbox:
         with self.cond:
             return self._items.pop((stream.name, ident, step), None)
 
+    def newest(self, stream: topics.Stream, ident: int | None) -> int | None:
+        """The latest step held for (stream, ident), or None."""
+        with self.cond:
+            steps = [s for (name, i, s) in self._items if name == stream.name and i == ident]
+        return max(steps, default=None)
+
     def discard_before(self, step: int) -> None:
         """Forgets everything stamped before ``step`` (late or replayed messages)."""
         with self.cond:

@@ -126,8 +126,8 @@ class Telemetry:
 class PlantTruth:
     """ocean -> supervisor: the true state of every plant at the start of step ``step``.
 
-    Rows follow ``ids``. ``tau`` is the thrust applied over the previous step and ``tau_d``
-    the true disturbance force then (body frame, N and N m).
+    Rows follow ``ids``. ``tau`` is the thrust applied over step ``step`` and ``tau_d`` the
+    total disturbance then, as the nominal model sees it (body frame, N and N m).
     """
 
     KIND: typing.ClassVar[str] = "plant"
@@ -136,7 +136,12 @@ class PlantTruth:
     nu: np.ndarray = _array(None, 5)
     tau: np.ndarray = _array(None, 5)
     tau_d: np.ndarray = _array(None, 5)
+    #: Vehicles that sent no command for this step (dead or late), and those of them alive
+    #: but past the deadline.
     silent: tuple[int, ...]
+    late: tuple[int, ...]
+    #: Messages the ocean has rejected so far.
+    rejected: int
 
 
 @dataclass(frozen=True)
@@ -158,6 +163,8 @@ class ChannelReport:
     stale: int
     in_flight: int
     delivered: tuple[Delivery, ...]
+    #: Messages the channel has rejected so far.
+    rejected: int
 
 
 @dataclass(frozen=True)

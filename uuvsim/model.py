@@ -122,10 +122,8 @@ def coriolis_damping(nu, params: VehicleParams, xp: ModuleType = math) -> list:
         -m33 * w * u + m11 * u * w,
         m22 * v * u - m11 * u * v,
     ]
-    return [
-        coriolis[k] + (params.linear_damping[k] + params.quadratic_damping[k] * xp.fabs(nu[k])) * nu[k]
-        for k in range(DOF)
-    ]
+    lin, quad = params.linear_damping, params.quadratic_damping
+    return [coriolis[k] + (lin[k] + quad[k] * xp.fabs(nu[k])) * nu[k] for k in range(DOF)]
 
 
 def kinetics(nu, tau, params: VehicleParams, tau_d=None, xp: ModuleType = math) -> list:

@@ -363,7 +363,8 @@ def _convert(value, tp, key: str):
             return tuple(_convert(v, args[0], f"{key}[{n}]") for n, v in enumerate(value))
         if len(value) != len(args):
             raise ScenarioError(f"{key}: expected {len(args)} values, got {len(value)}")
-        return tuple(_convert(v, a, f"{key}[{n}]") for n, (v, a) in enumerate(zip(value, args)))
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_convert(v, a, f"{key}[{n}]") for n, (v, a) in pairs)
     if tp is bool:
         if not isinstance(value, bool):
             raise ScenarioError(f"{key}: expected true or false, got {value!r}")

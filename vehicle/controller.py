@@ -80,6 +80,8 @@ class DrmpcController:
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
         self.started = False
+        self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
+                         "outer_solves": 0}
 
     # --- life cycle --------------------------------------------------------------------------
 
@@ -95,8 +97,6 @@ class DrmpcController:
         self.interval = 1
         self.tau_plan: np.ndarray | None = None
         self.started = True
-        self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
-                         "outer_solves": 0}
 
     # --- references --------------------------------------------------------------------------
 

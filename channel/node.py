@@ -1,0 +1,81 @@
+"""The channel process: carries prediction packets along the scenario's graph with delay/loss.
+
+It publishes ``rx/i`` of step 0 (empty) at start; then per step k it waits for ``tx/j`` of step
+k from every live sender (the leader and the vehicles), submits the packets in sender order,
+and publishes ``rx/i`` of step k + 1 for every follower (possibly empty) and a ``channel``
+report for the supervisor.
+"""
+
+from __future__ import annotations
+
+from channel.core import AcousticChannel
+from uuvsim import bus, codec, node, topics
+from uuvsim.scenario import LEADER_ID, Scenario
+
+ROLE = "channel"
+
+
+def run(args, scenario: Scenario, log) -> int:
+    channel = AcousticChannel(scenario)
+    ids = scenario.follower_ids
+    senders = (LEADER_ID, *ids)
+    mailbox = bus.Mailbox()
+    live = node.Liveness(mailbox)
+    stop = node.Stopper()
+
+    def sender_alive(j: int) -> bool:
+        return live.alive("leader", j) if j == LEADER_ID else live.alive("vehicle", j)
+
+    with node.connect(args, ROLE, 0, log) as b:
+        b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body))
+        b.watch_alive(live.on_change)
+        b.declare_alive()
+        start = args.start_step
+        if not live.wait_for([("vehicle", i) for i in ids], node.START_TIMEOUT_S):
+            log.error("the vehicles did not come up within %.0f s", node.START_TIMEOUT_S)
+            return 1
+        for i in ids:
+            b.publish(topics.INBOX, i, start, codec.Inbox(packets=()))
+        timeout = node.START_TIMEOUT_S
+        for k in range(start, scenario.steps):
+            def ready(k=k) -> bool:
+                return bool(stop) or all(mailbox.has(topics.TX, j, k) or not sender_alive(j)
+                                         for j in senders)
+            if not mailbox.wait(ready, timeout):
+                missing = [j for j in senders if not mailbox.has(topics.TX, j, k)]
+                log.warning("step %d: no broadcast from %s before the deadline", k, missing)
+            if stop:
+                log.info("stopped at step %d", k)
+                return 0
+            timeout = args.deadline
+            sent = 0
+            for j in senders:
+                tx = mailbox.take(topics.TX, j, k)
+                if tx is not None and tx.packet is not None:
+                    if tx.packet.sender != j or tx.packet.sent_step != k:
+                        b.reject("tx: packet header", f"packet of {tx.packet.sender} at "
+                                 f"{tx.packet.sent_step} on tx/{j} at step {k}")
+                        continue
+                    channel.submit(k, tx.packet)
+                    sent += 1
+            mailbox.discard_before(k + 1)
+            deliveries, stale = [], 0
+            if k + 1 < scenario.steps:
+                inbox, deliveries, stale = channel.deliver(k + 1)
+                for i in ids:
+                    b.publish(topics.INBOX, i, k + 1,
+                              codec.Inbox(packets=tuple(inbox.get(i, ()))))
+            totals = channel.totals()
+            b.publish(topics.CHANNEL, None, k, codec.ChannelReport(
+                sent=totals["sent"], dropped=totals["dropped"], stale=stale,
+                in_flight=channel.in_flight, delivered=tuple(deliveries), rejected=b.rejected))
+        log.info("done: %s", channel.totals())
+    return 0
+
+
+def main() -> None:
+    p = node.parser(ROLE, "Acoustic-channel emulator: routing, delay and loss.")
+    args = p.parse_args()
+    log = node.setup_logging(args.log_level, ROLE)
+    scenario = node.load_scenario(args, p)
+    raise SystemExit(run(args, scenario, log))

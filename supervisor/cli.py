@@ -1,0 +1,85 @@
+"""The ``supervisor`` command line: ``up`` runs a scenario (DESIGN.md section 1)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from supervisor import launcher, summary
+from uuvsim import node, scenario
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if value <= 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m supervisor",
+                                description="Run and supervise a multi-UUV co-simulation.")
+    sub = p.add_subparsers(dest="command", required=True)
+    up = sub.add_parser("up", help="run a scenario and record it")
+    up.add_argument("--scenario", default="smoke",
+                    help=f"shipped name ({', '.join(scenario.shipped())}) or a TOML path "
+                         f"(default: smoke)")
+    up.add_argument("--out", type=Path, help="run folder (default runs/<time>-<scenario>/)")
+    up.add_argument("--seed", type=int, help="override the scenario's seed")
+    up.add_argument("--duration", type=_positive(float), help="cut the scenario short (s)")
+    up.add_argument("--in-process", action="store_true",
+                    help="reference runner: same cores, one process, no Zenoh")
+    up.add_argument("--connect", help="use an existing Zenoh router at this endpoint")
+    up.add_argument("--deadline", type=_positive(float), default=node.DEFAULT_DEADLINE_S,
+                    help="wall-clock deadline of every lockstep wait (s)")
+    up.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
+    up.add_argument("--log-level", default="INFO")
+    return p
+
+
+def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
+    try:
+        path = scenario.resolve(args.scenario)
+        sc = scenario.with_overrides(scenario.load(str(path)), args.seed, args.duration)
+    except scenario.ScenarioError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    out_dir = args.out or launcher.default_out_dir(sc)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        p.exit(2, f"{p.prog}: error: --out {out_dir}: folder exists and is not empty "
+                  f"(choose another; nothing was overwritten)\n")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run_id = launcher.run_id_for(out_dir)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    record = not args.no_record
+    if args.in_process:
+        result = launcher.run_in_process(sc, out_dir, run_id, stop, record)
+        status = 130 if stop.is_set() else 0
+    else:
+        result, status = launcher.run_processes(sc, path, out_dir, run_id, stop, args.connect,
+                                                args.deadline, record)
+    summary.write(result, out_dir)
+    print(summary.table(result))
+    print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
+    return status
+
+
+def main(argv=None) -> None:
+    p = build_parser()
+    args = p.parse_args(argv)
+    logging.basicConfig(level=getattr(args, "log_level", "INFO").upper(), stream=sys.stderr,
+                        format="%(asctime)s supervisor %(levelname)s %(message)s")
+    if args.command == "up":
+        raise SystemExit(cmd_up(args, p))
+    raise SystemExit(json.dumps({"error": f"unknown command {args.command}"}))

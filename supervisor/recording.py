@@ -1,0 +1,184 @@
+"""The Rerun recording of a run: every rerun call of the project is in this module (STYLE.md 10).
+
+Entities (NED world frame, logged as Forward-Right-Down so the viewer shows depth downwards):
+
+- ``world/leader/path`` (static): the leader's reference path; ``world/leader``: its position;
+- ``world/uuv<i>``: follower i's true position, ``world/uuv<i>/slot``: its target slot
+  eta_0 + Delta_i; ``world/uuv<i>/path`` (static, at the end): its whole trajectory;
+- ``plots/error/uuv<i>``: formation error ||p_i - p_0 - Delta_i|| (m);
+- ``plots/interval/uuv<i>``: the interval H it chose (steps), ``plots/trigger/uuv<i>``: 1 at
+  each broadcast;
+- ``plots/uuv<i>/eta``, ``nu``, ``tau``, ``nu_ref``, ``disturbance/estimate`` (FESO),
+  ``disturbance/true`` (what the nominal model misses);
+- ``plots/channel/delay`` (mean delay of the packets delivered, steps), ``plots/channel/dropped``
+  and ``plots/channel/in_flight``.
+
+Timelines: ``step`` (sequence) and ``sim_time`` (duration). Data are buffered and sent with
+``send_columns`` every ``flush_every`` steps (per-row logging costs ~100x more).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from leader.path import ReferencePath
+from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES
+from uuvsim.scenario import Scenario
+
+APP_ID = "uuv-formation"
+FLUSH_EVERY = 500
+_COLOURS = [(230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180),
+            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128)]
+_LEADER_COLOUR = (255, 225, 25)
+
+
+def colour(i: int) -> tuple[int, int, int]:
+    return _COLOURS[(i - 1) % len(_COLOURS)]
+
+
+def blueprint(ids: tuple[int, ...]) -> rrb.Blueprint:
+    """The layout ``rerun run.rrd`` opens on: the 3D formation beside errors and intervals."""
+    per_vehicle = [
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"plots/uuv{i}/eta", name=f"UUV{i} eta"),
+            rrb.TimeSeriesView(origin=f"plots/uuv{i}/nu", name=f"UUV{i} nu / nu_ref",
+                               contents=[f"plots/uuv{i}/nu", f"plots/uuv{i}/nu_ref"]),
+            rrb.TimeSeriesView(origin=f"plots/uuv{i}/tau", name=f"UUV{i} tau"),
+            rrb.TimeSeriesView(origin=f"plots/uuv{i}/disturbance",
+                               name=f"UUV{i} disturbance: FESO vs true"),
+            name=f"UUV{i}")
+        for i in ids]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="Formation (NED)"),
+            rrb.Tabs(
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="plots/error", name="Formation error (m)"),
+                    rrb.TimeSeriesView(origin="plots/interval", name="Interval H* (steps)"),
+                    rrb.TimeSeriesView(origin="plots/channel", name="Channel"),
+                    name="Fleet"),
+                *per_vehicle),
+            column_shares=[3, 2]),
+        collapse_panels=True)
+
+
+class Recorder:
+    """Buffers a run's data and writes ``run.rrd`` in columns."""
+
+    def __init__(self, path: Path, scenario: Scenario, run_id: str,
+                 flush_every: int = FLUSH_EVERY):
+        self.scenario = scenario
+        self.ids = scenario.follower_ids
+        self.flush_every = flush_every
+        self.rec = rr.RecordingStream(APP_ID, recording_id=run_id)
+        self.rec.save(str(path), default_blueprint=blueprint(self.ids))
+        self._rows: dict[str, list] = defaultdict(list)
+        self._steps: dict[str, list[int]] = defaultdict(list)
+        self._archetype: dict[str, str] = {}
+        self._trail: dict[int, list[np.ndarray]] = defaultdict(list)
+        self._pending = 0
+        self._static()
+
+    def _static(self) -> None:
+        rec, sc = self.rec, self.scenario
+        rec.log("world", rr.ViewCoordinates.FRD, static=True)
+        path = ReferencePath(sc.leader)
+        times = np.arange(0.0, sc.duration_s + 1e-9, 1.0)
+        points = np.array([path.sample(t)[0][POSITION] for t in times])
+        rec.log("world/leader/path", rr.LineStrips3D([points], colors=[_LEADER_COLOUR],
+                                                     radii=[0.15]), static=True)
+        rec.log("world/leader", rr.Points3D.from_fields(colors=[_LEADER_COLOUR], radii=[0.8]),
+                static=True)
+        for i in self.ids:
+            c = colour(i)
+            rec.log(f"world/uuv{i}", rr.Points3D.from_fields(colors=[c], radii=[0.6],
+                                                             labels=[f"UUV{i}"]), static=True)
+            rec.log(f"world/uuv{i}/slot", rr.Points3D.from_fields(colors=[c], radii=[0.25]),
+                    static=True)
+            rec.log(f"plots/error/uuv{i}", rr.SeriesLines(colors=[c], names=[f"UUV{i}"]),
+                    static=True)
+            rec.log(f"plots/interval/uuv{i}", rr.SeriesLines(colors=[c], names=[f"UUV{i}"]),
+                    static=True)
+            rec.log(f"plots/trigger/uuv{i}", rr.SeriesPoints(colors=[c], names=[f"UUV{i}"],
+                                                             marker_sizes=[2.0]), static=True)
+            for name, labels in (("eta", ETA_NAMES), ("nu", NU_NAMES), ("tau", TAU_NAMES),
+                                 ("nu_ref", [f"{n}_ref" for n in NU_NAMES]),
+                                 ("disturbance/estimate", [f"{n} FESO" for n in TAU_NAMES]),
+                                 ("disturbance/true", [f"{n} true" for n in TAU_NAMES])):
+                rec.log(f"plots/uuv{i}/{name}", rr.SeriesLines(names=list(labels)), static=True)
+        rec.log("plots/channel/delay", rr.SeriesLines(names=["mean delay (steps)"]), static=True)
+        rec.log("plots/channel/dropped", rr.SeriesLines(names=["dropped (total)"]), static=True)
+        rec.log("plots/channel/in_flight", rr.SeriesLines(names=["in flight"]), static=True)
+
+    def _add(self, entity: str, archetype: str, step: int, row) -> None:
+        self._rows[entity].append(row)
+        self._steps[entity].append(step)
+        self._archetype[entity] = archetype
+
+    def add_plant(self, k: int, eta0: np.ndarray, truth: dict, errors: dict[int, float]) -> None:
+        """Step k's truth: ``truth[i] = (eta, nu, tau, tau_d)`` for the followers present."""
+        self._add("world/leader", "points", k, eta0[POSITION])
+        for i, (eta, nu, tau, tau_d) in truth.items():
+            offset = np.asarray(self.scenario.follower(i).offset)
+            self._add(f"world/uuv{i}", "points", k, eta[POSITION])
+            self._add(f"world/uuv{i}/slot", "points", k, eta0[POSITION] + offset[POSITION])
+            self._add(f"plots/error/uuv{i}", "scalars", k, [errors[i]])
+            self._add(f"plots/uuv{i}/eta", "scalars", k, eta)
+            self._add(f"plots/uuv{i}/nu", "scalars", k, nu)
+            self._add(f"plots/uuv{i}/tau", "scalars", k, tau)
+            self._add(f"plots/uuv{i}/disturbance/true", "scalars", k, tau_d)
+            self._trail[i].append(np.asarray(eta[POSITION], dtype=float))
+        self._tick()
+
+    def add_telemetry(self, k: int, i: int, triggered: bool, interval: int,
+                      nu_ref: np.ndarray, disturbance: np.ndarray) -> None:
+        self._add(f"plots/interval/uuv{i}", "scalars", k, [float(interval)])
+        if triggered:
+            self._add(f"plots/trigger/uuv{i}", "scalars", k, [float(i)])
+        self._add(f"plots/uuv{i}/nu_ref", "scalars", k, nu_ref)
+        self._add(f"plots/uuv{i}/disturbance/estimate", "scalars", k, disturbance)
+
+    def add_channel(self, k: int, delays: list[int], dropped: int, in_flight: int) -> None:
+        if delays:
+            self._add("plots/channel/delay", "scalars", k, [float(np.mean(delays))])
+        self._add("plots/channel/dropped", "scalars", k, [float(dropped)])
+        self._add("plots/channel/in_flight", "scalars", k, [float(in_flight)])
+
+    def _tick(self) -> None:
+        self._pending += 1
+        if self._pending >= self.flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        dt = self.scenario.dt_s
+        for entity, rows in self._rows.items():
+            if not rows:
+                continue
+            steps = np.asarray(self._steps[entity], dtype=np.int64)
+            data = np.asarray(rows, dtype=float)
+            if self._archetype[entity] == "points":
+                columns = rr.Points3D.columns(positions=data)
+            else:
+                columns = rr.Scalars.columns(scalars=data)
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps),
+                                                   rr.TimeColumn("sim_time",
+                                                                 duration=steps * dt)],
+                                  columns=columns)
+            rows.clear()
+            self._steps[entity].clear()
+        self._pending = 0
+
+    def close(self) -> None:
+        """Flushes, logs every trajectory as a static line, and writes the file's footer."""
+        self.flush()
+        for i, trail in self._trail.items():
+            if len(trail) > 1:
+                self.rec.log(f"world/uuv{i}/path",
+                             rr.LineStrips3D([np.asarray(trail)], colors=[colour(i)],
+                                             radii=[0.08]), static=True)
+        self.rec.disconnect()

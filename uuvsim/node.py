@@ -1,0 +1,108 @@
+"""What every process shell shares: its command-line flags, logging, signals and the step barrier.
+
+A process is ``python -m <role> --connect ENDPOINT --run RUN --scenario NAME|PATH [...]``. It
+builds its pure core, opens a :class:`uuvsim.bus.Bus`, subscribes, declares its liveliness
+token (only then can others count on it), and steps in lockstep (DESIGN.md section 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from uuvsim import bus, scenario, topics
+
+#: Default wall-clock deadline of one wait (s): a producer silent for longer is skipped.
+DEFAULT_DEADLINE_S = 5.0
+#: How long processes wait at start for the others to appear (s).
+START_TIMEOUT_S = 60.0
+
+
+def parser(role: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"python -m {role}", description=description)
+    p.add_argument("--connect", required=True, help="Zenoh endpoint of the router, "
+                   "e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--run", required=True, type=_run_id, help="run id (key namespace)")
+    p.add_argument("--scenario", required=True, help="scenario name or TOML path")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, help="cut the scenario short (s)")
+    p.add_argument("--deadline", type=float, default=DEFAULT_DEADLINE_S,
+                   help="wall-clock deadline of every wait (s)")
+    p.add_argument("--start-step", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def _run_id(text: str) -> str:
+    try:
+        return topics.check_run_id(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def load_scenario(args: argparse.Namespace, p: argparse.ArgumentParser) -> scenario.Scenario:
+    """The scenario with overrides; a bad one ends the process with one line and status 2."""
+    try:
+        return scenario.with_overrides(scenario.load(args.scenario), args.seed, args.duration)
+    except scenario.ScenarioError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+
+
+def setup_logging(level: str, role: str, ident: int | None = None) -> logging.Logger:
+    name = role if ident is None else f"{role}-{ident}"
+    logging.basicConfig(level=level.upper(), stream=sys.stderr,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    return logging.getLogger(name)
+
+
+class Stopper:
+    """Turns SIGTERM and SIGINT into a flag the step loop polls, so the session always closes."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        signal.signal(signal.SIGTERM, self._handle)
+        signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, *_):
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+class Liveness:
+    """Which processes of the run are alive now, from their liveliness tokens."""
+
+    def __init__(self, mailbox: bus.Mailbox):
+        self.mailbox = mailbox
+        self._count: dict[tuple[str, int], int] = {}
+
+    def on_change(self, role: str, ident: int, alive: bool) -> None:
+        with self.mailbox.cond:
+            key = (role, ident)
+            self._count[key] = max(0, self._count.get(key, 0) + (1 if alive else -1))
+            self.mailbox.cond.notify_all()
+
+    def alive(self, role: str, ident: int) -> bool:
+        return self._count.get((role, ident), 0) > 0
+
+    def wait_for(self, members: list[tuple[str, int]], timeout_s: float) -> bool:
+        """Waits until every (role, id) in ``members`` is alive; True if they all are."""
+        return self.mailbox.wait(lambda: all(self.alive(r, i) for r, i in members), timeout_s)
+
+
+def fleet(scenario) -> list[tuple[str, int]]:
+    """Every process of a run but the supervisor: whom the ocean waits for before step 0."""
+    return ([("leader", 0), ("channel", 0)]
+            + [("vehicle", i) for i in scenario.follower_ids])
+
+
+def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:
+    try:
+        return bus.Bus(args.connect, args.run, role, ident)
+    except Exception as err:  # zenoh raises its own ZError
+        log.error("cannot connect to %s: %s", args.connect, err)
+        sys.exit(1)
