@@ -148,7 +148,7 @@ class DrmpcController:
                 packet, fallback = self._trigger(k, eta, nu, ref)
             outer_ms = 1e3 * (time.perf_counter() - t0)
         t0 = time.perf_counter()
-        tau, inner_failed, nu_ref = self._inner(k, nu)
+        tau, inner_failed, nu_ref = self._inner(k, eta, nu)
         inner_ms = 1e3 * (time.perf_counter() - t0)
         self.tau_prev = tau
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
@@ -165,9 +165,15 @@ class DrmpcController:
         nbs = self.neighbour_predictions(k, eta[model.PSI])
         nb_eta = [None if nb is None else nb[0] for nb in nbs]
         plan = self._shifted_plan(k)
-        # nu(-1) of eq. 18 is the measured velocity, clipped into the box of eq. 19 so that
-        # the problem stays feasible when a disturbance has pushed the vehicle beyond nu_max.
-        nu_prev = np.clip(nu, -np.asarray(c.nu_max), np.asarray(c.nu_max))
+        # nu(-1) of eq. 18: the velocity reference in force now (the previous plan's), so that
+        # dnu is the change of the commanded velocity (paper: "the velocity changes smoothly").
+        # The measured velocity would chain the outer loop to the inner loop's tracking lag:
+        # with a lag of dnu_max the reference could never rise. At the first trigger it is the
+        # measurement, clipped into the box of eq. 19.
+        if self.plan_nu is None:
+            nu_prev = np.clip(nu, -np.asarray(c.nu_max), np.asarray(c.nu_max))
+        else:
+            nu_prev = self.plan_nu[min(k - 1 - self.plan_step, self.n - 1)]
         x0 = self.outer.initial_guess(eta, nu_prev, plan)
         solutions = {}
 
@@ -209,7 +215,8 @@ class DrmpcController:
         idx = np.minimum(np.arange(self.n) + age, self.n - 1)
         return self.plan_nu[idx]
 
-    def _inner(self, k: int, nu: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
+    def _inner(self, k: int, eta: np.ndarray,
+               nu: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
         c = self.config
         if self.plan_nu is None:
             nu_ref = np.zeros((self.n + 1, model.DOF))   # no reference yet: hold still
@@ -217,8 +224,8 @@ class DrmpcController:
             age = k - self.plan_step
             idx = np.minimum(np.arange(self.n + 1) + age, self.n - 1)
             nu_ref = self.plan_nu[idx]
-        neighbour_nu = [None if nb is None else nb[1]
-                        for nb in self.neighbour_predictions(k, 0.0)]
+        neighbour_nu = [None if nb is None else in_own_frame(nb[0], nb[1], eta)
+                        for nb in self.neighbour_predictions(k, eta[model.PSI])]
         if np.max(np.abs(self.nu_bar - nu)) > TUBE_RESET:
             self.nu_bar = np.array(nu, dtype=float)
         if c.feso.enabled:
@@ -240,6 +247,18 @@ class DrmpcController:
         tau = np.clip(tau, -self._tau_max, self._tau_max)
         self.nu_bar = np.array(model.euler_nu(self.nu_bar, tau_bar[0], self.params, self.dt))
         return tau, not ok, nu_ref[0]
+
+
+def in_own_frame(eta_j: np.ndarray, nu_j: np.ndarray, eta_i: np.ndarray) -> np.ndarray:
+    """A neighbour's predicted body velocities nu_j(s) expressed in UUV_i's body frame.
+
+    The coupling term ||nu_i - nu_j||_Q2' of eq. 21 compares two vehicles' velocities; in their
+    own body frames that is meaningless as soon as their headings differ (a vehicle turned
+    around would be pulled to reverse at its neighbour's forward speed). We compare
+    J(eta_i)^-1 J(eta_j(s)) nu_j(s), with UUV_i's current pose.
+    """
+    back = np.linalg.inv(model.rotation(eta_i))
+    return np.array([back @ (model.rotation(e) @ v) for e, v in zip(eta_j, nu_j, strict=True)])
 
 
 def _roll_out(eta0: np.ndarray, nu_plan: np.ndarray, dt: float) -> np.ndarray:

@@ -84,6 +84,8 @@ class OuterNmpc:
         self._build(np.asarray(offset, dtype=float),
                     [np.asarray(o, dtype=float) for o in neighbour_offsets])
         self._warm: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        #: ipopt's return status of the last solve, for logs and tests.
+        self.last_status = ""
 
     # --- the NLP ----------------------------------------------------------------------------
 
@@ -198,9 +200,10 @@ class OuterNmpc:
             args["lam_x0"], args["lam_g0"] = warm[1], warm[2]
         try:
             sol = self._solver(**args)
-            ok = self._solver.stats()["return_status"] in _OK_STATUS
-        except RuntimeError:
-            ok = False
+            self.last_status = self._solver.stats()["return_status"]
+        except RuntimeError as err:
+            self.last_status = f"error: {err}"
+        ok = self.last_status in _OK_STATUS
         if not ok:
             self._warm.pop(interval, None)
             return OuterSolution(interval, np.inf, np.empty((0, 5)), np.empty((0, 5)),
