@@ -10,6 +10,7 @@ interrupted; their logs are ``<role>.log`` in the run folder.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -68,6 +69,16 @@ def spawn(role: str, ident: int | None, cmd: list[str], out_dir: Path) -> Child:
     finally:
         handle.close()
     return Child(role, 0 if ident is None else ident, popen, log_path)
+
+
+def write_processes(out_dir: Path, run_id: str, endpoint: str, children: list[Child]) -> None:
+    """``processes.json``: the run id, the router endpoint and every child's PID, for the
+    fault commands and for tests that must clean up even after a supervisor crash."""
+    data = {"run": run_id, "endpoint": endpoint, "supervisor_pid": os.getpid(),
+            "children": {c.name: c.popen.pid for c in children}}
+    tmp = out_dir / "processes.json.tmp"
+    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(out_dir / "processes.json")
 
 
 def end_children(children: list[Child], grace_s: float = TERM_GRACE_S) -> None:
@@ -241,6 +252,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 cmd = child_command(role, ident, endpoint, run_id, scenario_path, scenario,
                                     deadline_s)
                 children.append(spawn(role, ident, cmd, out_dir))
+            write_processes(out_dir, run_id, endpoint, children)
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
                      len(children), out_dir)
             ocean = children[0]

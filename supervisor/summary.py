@@ -21,6 +21,8 @@ from uuvsim.scenario import Scenario
 SCHEMA = 1
 #: Errors are reported for t >= this (paper section 4: "after 30 s").
 SETTLE_S = 30.0
+#: A follower has settled once its error stays below this (m; paper Fig. 10: "within 0.1 m").
+SETTLED_BELOW_M = 0.1
 
 
 class SummaryBuilder:
@@ -33,6 +35,8 @@ class SummaryBuilder:
         self._sq = {i: 0.0 for i in self.ids}
         self._n = {i: 0 for i in self.ids}
         self._max = {i: 0.0 for i in self.ids}
+        self._last_unsettled = {i: -1 for i in self.ids}
+        self._final = {i: None for i in self.ids}
         self.broadcasts = {i: 0 for i in self.ids}
         self.fallbacks = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
@@ -51,6 +55,9 @@ class SummaryBuilder:
             err = float(np.linalg.norm(eta[model.POSITION] - eta0[model.POSITION]
                                        - offset[model.POSITION]))
             errors[i] = err
+            self._final[i] = err
+            if err >= SETTLED_BELOW_M:
+                self._last_unsettled[i] = k
             if settled:
                 self._sq[i] += err * err
                 self._n[i] += 1
@@ -71,6 +78,8 @@ class SummaryBuilder:
                 "broadcasts": self.broadcasts[i],
                 "max_error_after_30s_m": self._max[i] if n else None,
                 "rms_error_after_30s_m": math.sqrt(self._sq[i] / n) if n else None,
+                "settle_time_s": round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6),
+                "final_error_m": self._final[i],
                 "solver_fallbacks": self.fallbacks[i],
                 "restarts": self.restarts[i],
                 "deadline_misses": self.deadline_misses[i],
@@ -112,6 +121,8 @@ def table(summary: dict) -> str:
     rows.append(("Self-triggered", *[str(f[i]["broadcasts"]) for i in ids]))
     rows.append(("max err t>=30s (m)", *[fmt(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
     rows.append(("rms err t>=30s (m)", *[fmt(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
+    rows.append(("settled (< 0.1 m) at", *[fmt(f[i]["settle_time_s"], ".1f") + " s"
+                                           for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)

@@ -38,7 +38,8 @@ from uuvsim.scenario import ControllerConfig
 
 #: Pitch bound of the prediction (rad): keeps J(eta) away from its singularity at pi/2.
 THETA_LIMIT = 1.0
-_IPOPT = {
+#: ipopt from a cold start (no multipliers yet) ...
+_IPOPT_COLD = {
     "expand": True,
     "print_time": False,
     "ipopt.print_level": 0,
@@ -46,9 +47,13 @@ _IPOPT = {
     "ipopt.tol": 1e-7,
     "ipopt.acceptable_tol": 1e-5,
     "ipopt.acceptable_iter": 3,
-    "ipopt.max_iter": 100,
-    "ipopt.max_cpu_time": 0.5,
+    "ipopt.max_iter": 300,
+    "ipopt.max_cpu_time": 1.0,
     "ipopt.nlp_scaling_method": "none",
+}
+#: ... and warm-started from the previous solution of the same variant (solvers.md).
+_IPOPT_WARM = {
+    **_IPOPT_COLD,
     "ipopt.mu_init": 1e-3,
     "ipopt.warm_start_init_point": "yes",
     "ipopt.warm_start_bound_push": 1e-6,
@@ -84,8 +89,9 @@ class OuterNmpc:
         self._build(np.asarray(offset, dtype=float),
                     [np.asarray(o, dtype=float) for o in neighbour_offsets])
         self._warm: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        #: ipopt's return status of the last solve, for logs and tests.
+        #: ipopt's return status and iteration count of the last solve, for logs and tests.
         self.last_status = ""
+        self.last_iterations = 0
 
     # --- the NLP ----------------------------------------------------------------------------
 
@@ -126,9 +132,9 @@ class OuterNmpc:
         g.append(terminal - slack)
 
         p = ca.vertcat(eta0, nu_prev, ca.vec(ref), *[ca.vec(b) for b in nbs], active, weights)
-        self._solver = ca.nlpsol("outer", "ipopt",
-                                 {"x": ca.vertcat(*w), "p": p, "f": cost, "g": ca.vertcat(*g)},
-                                 _IPOPT)
+        nlp = {"x": ca.vertcat(*w), "p": p, "f": cost, "g": ca.vertcat(*g)}
+        self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, _IPOPT_COLD)
+        self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, _IPOPT_WARM)
         self._nx = int(ca.vertcat(*w).numel())
         self._ng_eq = n * 2 * dof
         self._keys = lbw_keys
@@ -196,11 +202,14 @@ class OuterNmpc:
         x0 = np.clip(x0, lbx, ubx)
         args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self._lbg, "ubg": self._ubg}
         warm = self._warm.get(interval)
+        solver = self._cold
         if warm is not None:
             args["lam_x0"], args["lam_g0"] = warm[1], warm[2]
+            solver = self._warm_solver
         try:
-            sol = self._solver(**args)
-            self.last_status = self._solver.stats()["return_status"]
+            sol = solver(**args)
+            self.last_status = solver.stats()["return_status"]
+            self.last_iterations = solver.stats()["iter_count"]
         except RuntimeError as err:
             self.last_status = f"error: {err}"
         ok = self.last_status in _OK_STATUS

@@ -1,0 +1,82 @@
+"""Shared fixtures: scenarios, and process cleanup by PID for the integration tests."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from uuvsim import scenario
+
+
+@pytest.fixture(scope="session")
+def smoke():
+    return scenario.load("smoke")
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie is dead for our purposes.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+class Supervisors:
+    """Starts ``python -m supervisor up`` runs and always ends them and their children."""
+
+    def __init__(self):
+        self.started: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(self, out: Path, *args: str) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "supervisor", "up", "--out", str(out), *args]
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             stdin=subprocess.DEVNULL, text=True)
+        self.started.append((p, out))
+        return p
+
+    @staticmethod
+    def children(out: Path, timeout_s: float = 60.0) -> dict[str, int]:
+        """Waits for processes.json and returns the child PIDs by name."""
+        path = out / "processes.json"
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if path.exists():
+                return json.loads(path.read_text())["children"]
+            time.sleep(0.1)
+        raise TimeoutError(f"{path} never appeared")
+
+    def cleanup(self) -> None:
+        for p, out in self.started:
+            if p.poll() is None:
+                p.send_signal(signal.SIGKILL)
+                p.wait()
+            pids = []
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                pids = list(json.loads((out / "processes.json").read_text())["children"].values())
+            for pid in pids:
+                if pid_alive(pid):
+                    os.kill(pid, signal.SIGKILL)
+
+
+@pytest.fixture
+def supervisors():
+    s = Supervisors()
+    try:
+        yield s
+    finally:
+        s.cleanup()

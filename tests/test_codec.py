@@ -1,0 +1,121 @@
+"""The wire codec: every kind round-trips exactly; anything else raises CodecError only."""
+
+import contextlib
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uuvsim import codec
+
+rng = np.random.default_rng(0)
+PACKET = codec.Packet(sender=2, sent_step=40, interval=5, eta=rng.normal(size=(16, 5)),
+                      nu=rng.normal(size=(15, 5)))
+EXAMPLES = [
+    codec.State(eta=rng.normal(size=5), nu=rng.normal(size=5)),
+    codec.Command(tau=rng.normal(size=5)),
+    codec.Tx(packet=PACKET),
+    codec.Tx(packet=None),
+    codec.Inbox(packets=(PACKET, PACKET)),
+    codec.Inbox(packets=()),
+    codec.Clock(t_s=12.4),
+    codec.Telemetry(triggered=True, interval=3, fallback=False, tau=rng.normal(size=5),
+                    nu_ref=rng.normal(size=5), disturbance=rng.normal(size=5),
+                    solve_ms=np.array([4.2, 0.3]), rejected=2),
+    codec.PlantTruth(ids=(1, 2), eta=rng.normal(size=(2, 5)), nu=rng.normal(size=(2, 5)),
+                     tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
+                     silent=(2,), late=(), rejected=0),
+    codec.ChannelReport(sent=10, dropped=1, stale=0, in_flight=3,
+                        delivered=(codec.Delivery(0, 1, 3),), rejected=0),
+    codec.Control(action="kill", target=3, value=0, text=""),
+]
+
+
+def test_every_kind_has_an_example():
+    assert {type(e) for e in EXAMPLES} == set(codec.KINDS.values())
+
+
+@pytest.mark.parametrize("body", EXAMPLES, ids=lambda b: type(b).__name__)
+def test_round_trip(body):
+    raw = codec.encode("vehicle", 3, 17, body)
+    message = codec.decode(raw)
+    assert (message.role, message.id, message.step) == ("vehicle", 3, 17)
+    assert codec.equal(message.body, body)
+    assert codec.decode(raw, expect=type(body)).kind == body.KIND
+
+
+def test_equal_sees_a_difference():
+    other = codec.Command(tau=EXAMPLES[1].tau + 1e-12)
+    assert not codec.equal(EXAMPLES[1], other)
+
+
+def _payload(**changes):
+    table = msgpack.unpackb(codec.encode("ocean", 1, 0, EXAMPLES[0]))
+    table.update(changes)
+    return msgpack.packb(table, use_bin_type=True)
+
+
+def _array(values, shape):
+    return {"shape": list(shape), "data": np.asarray(values, dtype="<f8").tobytes()}
+
+
+@pytest.mark.parametrize("raw, match", [
+    (_payload(v=2), "schema version"),
+    (_payload(kind="teleport"), "unknown kind"),
+    (_payload(role="pirate"), "unknown role"),
+    (_payload(step=-1), "negative step"),
+    (_payload(id=True), "id: expected an integer"),
+    (_payload(eta=_array([np.nan, 0, 0, 0, 0], (5,))), "non-finite"),
+    (_payload(eta=_array([np.inf, 0, 0, 0, 0], (5,))), "non-finite"),
+    (_payload(eta=_array(np.zeros(6), (6,))), "shape"),
+    (_payload(eta=_array(np.zeros(5), (5, 1))), "dimensions"),
+    (_payload(eta={"shape": [5], "data": b"\x00" * 39}), "bytes of data"),
+    (_payload(extra=1), "unknown fields"),
+    (_payload(nu=None), "expected an array"),
+    (b"\xc1", "not msgpack"),
+    (msgpack.packb([1, 2, 3]), "map at the top level"),
+    (b"\x00" * (codec.MAX_MESSAGE_BYTES + 1), "exceeds the limit"),
+])
+def test_rejections(raw, match):
+    with pytest.raises(codec.CodecError, match=match):
+        codec.decode(raw)
+
+
+def test_wrong_kind_for_the_stream():
+    raw = codec.encode("ocean", 1, 0, EXAMPLES[0])
+    with pytest.raises(codec.CodecError, match="was expected"):
+        codec.decode(raw, expect=codec.Command)
+
+
+def test_oversize_array_is_rejected():
+    big = codec.Inbox(packets=(codec.Packet(1, 0, 1, np.zeros((900, 5)), np.zeros((1, 5))),))
+    with pytest.raises(codec.CodecError, match="exceed the limit"):
+        codec.decode(codec.encode("channel", 1, 0, big))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=2048))
+def test_random_bytes_raise_only_codec_errors(raw):
+    with contextlib.suppress(codec.CodecError):
+        codec.decode(raw)
+
+
+json_like = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats()
+    | st.text(max_size=20) | st.binary(max_size=64),
+    lambda children: st.lists(children, max_size=5)
+    | st.dictionaries(st.text(max_size=8), children, max_size=5),
+    max_leaves=30)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(["v", "kind", "role", "id", "step", "eta", "nu", "tau",
+                                        "packet", "packets", "shape", "data"]) | st.text(),
+                       json_like, max_size=8),
+       st.sampled_from(sorted(codec.KINDS)))
+def test_random_maps_raise_only_codec_errors(table, kind):
+    table = {"v": 1, "kind": kind, "role": "vehicle", "id": 1, "step": 0, **table}
+    with contextlib.suppress(codec.CodecError):
+        codec.decode(msgpack.packb(table, use_bin_type=True))

@@ -1,0 +1,68 @@
+"""The DRMPC step: triggers, broadcasts, fall-backs."""
+
+import numpy as np
+
+from leader.path import ReferencePath, leader_packet
+from vehicle import outer
+from vehicle.controller import DrmpcController, in_own_frame
+
+
+def _drive(controller, smoke, steps):
+    path = ReferencePath(smoke.leader)
+    eta = np.array([-10.0, 48.0, 0.0, 0.0, 0.0])
+    nu = np.zeros(5)
+    outs = []
+    for k in range(steps):
+        packets = [leader_packet(path, k - 1, 15, 0.2)] if k >= 1 else []
+        outs.append(controller.step(k, eta, nu, packets))
+    return outs
+
+
+def test_holds_still_and_stays_silent_before_the_first_packet(smoke):
+    out = _drive(DrmpcController(smoke, 1), smoke, 1)[0]
+    assert out.packet is None and not out.triggered
+    np.testing.assert_allclose(out.nu_ref, 0.0)
+
+
+def test_triggers_broadcast_their_plan(smoke):
+    c = DrmpcController(smoke, 1)
+    outs = _drive(c, smoke, 12)
+    triggers = [k for k, o in enumerate(outs) if o.triggered]
+    assert triggers and triggers[0] == 1
+    for a, b in zip(triggers, triggers[1:], strict=False):
+        assert b - a == outs[a].interval          # the next trigger is H* later
+    p = outs[triggers[0]].packet
+    assert p.sender == 1 and p.sent_step == 1 and p.eta.shape == (16, 5)
+    assert c.counters["broadcasts"] == len(triggers)
+
+
+def test_outer_failure_falls_back_to_the_shifted_plan(smoke, monkeypatch):
+    c = DrmpcController(smoke, 1)
+    outs = _drive(c, smoke, 3)
+    plan = c.plan_nu.copy()
+    step = c.plan_step
+
+    def fail(self, interval, *args):
+        self.last_status = "Infeasible_Problem_Detected"
+        return outer.OuterSolution(interval, np.inf, np.empty((0, 5)), np.empty((0, 5)),
+                                   np.empty((0, 5)), ok=False)
+
+    monkeypatch.setattr(outer.OuterNmpc, "solve", fail)
+    k = c.next_trigger
+    path = ReferencePath(smoke.leader)
+    out = c.step(k, np.array([-10.0, 48.0, 0.0, 0.0, 0.0]), np.zeros(5),
+                 [leader_packet(path, k - 1, 15, 0.2)])
+    assert out.triggered and out.fallback and out.interval == 1
+    assert c.counters["outer_fallbacks"] == 1
+    age = k - step
+    np.testing.assert_allclose(out.packet.nu[: 15 - age], plan[age:])   # eq. 30's candidate
+    np.testing.assert_allclose(out.packet.nu[15 - age:], np.tile(plan[-1], (age, 1)))
+    assert len(outs) == 3
+
+
+def test_in_own_frame():
+    eta_i = np.array([0, 0, 0, 0, 0.0])
+    eta_j = np.array([[0, 0, 0, 0, np.pi]])
+    nu_j = np.array([[0.5, 0, 0, 0, 0]])
+    np.testing.assert_allclose(in_own_frame(eta_j, nu_j, eta_i)[0], [-0.5, 0, 0, 0, 0],
+                               atol=1e-12)

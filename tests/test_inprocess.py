@@ -1,0 +1,61 @@
+"""The in-process reference runner on the smoke scenario: the controller really converges."""
+
+import dataclasses
+
+import pytest
+
+from supervisor import inprocess
+from uuvsim import scenario
+
+
+@pytest.fixture(scope="module")
+def smoke_summary(smoke):
+    return inprocess.run(smoke)
+
+
+def test_smoke_converges(smoke_summary, smoke):
+    assert smoke_summary["steps"] == smoke.steps
+    for i, f in smoke_summary["followers"].items():
+        assert f["solver_fallbacks"] == 0, (i, f)
+        assert f["final_error_m"] < 0.05, (i, f)
+        if 0 in smoke.neighbours(int(i)):
+            # Hears the leader: in formation by 30 s, as in the paper (Fig. 15: < 0.07 m).
+            assert f["max_error_after_30s_m"] < 0.07, (i, f)
+        else:
+            # Hears a follower only: its reference is that follower's (still converging)
+            # prediction, so it settles later.
+            assert f["settle_time_s"] < 45.0, (i, f)
+
+
+def test_self_triggering_saves_broadcasts(smoke_summary, smoke):
+    floor = smoke.steps // smoke.controller.h_max
+    for f in smoke_summary["followers"].values():
+        assert floor <= f["broadcasts"] < 0.5 * smoke.steps
+
+
+def test_periodic_baseline_broadcasts_every_step(smoke):
+    short = scenario.with_overrides(smoke, duration_s=10.0)
+    periodic = dataclasses.replace(short, controller=dataclasses.replace(
+        short.controller, trigger="periodic"))
+    triggered = {i: [] for i in short.follower_ids}
+
+    def on_step(rec):
+        for i, out in rec.outputs.items():
+            triggered[i].append(out.triggered)
+
+    result = inprocess.run(periodic, on_step)
+    # Until the first packet with the leader's reference arrives there is nothing to plan on;
+    # from then on every step broadcasts.
+    for i, flags in triggered.items():
+        first = flags.index(True)
+        assert 1 <= first <= 2 * short.channel.t_max
+        assert all(flags[first:])
+        assert result["followers"][str(i)]["broadcasts"] == short.steps - first
+
+
+def test_runs_are_pure_functions_of_scenario_and_seed(smoke):
+    short = scenario.with_overrides(smoke, duration_s=8.0)
+    a = inprocess.run(short)["trajectory_sha256"]
+    b = inprocess.run(short)["trajectory_sha256"]
+    c = inprocess.run(scenario.with_overrides(short, seed=1))["trajectory_sha256"]
+    assert a == b != c

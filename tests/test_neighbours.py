@@ -1,0 +1,60 @@
+"""Neighbour information (paper section 3.1): newest per sender, aged shift, extrapolation."""
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.codec import Packet
+from vehicle.neighbours import NeighbourTable, shifted
+
+
+def _straight_packet(sent_step, n=15, speed=0.5, dt=0.2):
+    eta = np.zeros((n + 1, 5))
+    eta[:, 0] = speed * dt * np.arange(n + 1)
+    nu = np.tile([speed, 0, 0, 0, 0], (n, 1))
+    return Packet(sender=2, sent_step=sent_step, interval=5, eta=eta, nu=nu)
+
+
+def test_shift_by_age():
+    p = _straight_packet(10)
+    eta, nu = shifted(p, 13, 15, 0.2)
+    np.testing.assert_allclose(eta[0], p.eta[3])
+    np.testing.assert_allclose(eta[12], p.eta[15])
+    assert eta.shape == (16, 5) and nu.shape == (16, 5)
+
+
+def test_extrapolates_with_the_last_velocity_instead_of_zeros():
+    p = _straight_packet(0)
+    eta, _ = shifted(p, 10, 15, 0.2)           # 10 steps old: the last 10 rows are beyond it
+    np.testing.assert_allclose(eta[:, 0], 0.1 * np.arange(10, 26), atol=1e-12)
+    eta, _ = shifted(p, 30, 15, 0.2)           # older than the whole horizon
+    np.testing.assert_allclose(eta[:, 0], 0.1 * np.arange(30, 46), atol=1e-12)
+
+
+def test_extrapolation_follows_a_turn():
+    dt, r = 0.2, 0.05
+    eta = [np.zeros(5)]
+    nu_row = np.array([0.5, 0, 0, 0, r])
+    for _ in range(15):
+        eta.append(np.array(model.euler_eta(eta[-1], nu_row, dt)))
+    p = Packet(sender=1, sent_step=0, interval=5, eta=np.array(eta), nu=np.tile(nu_row, (15, 1)))
+    ext, _ = shifted(p, 5, 15, dt)
+    cont = eta[-1]
+    for _ in range(5):
+        cont = np.array(model.euler_eta(cont, nu_row, dt))
+    np.testing.assert_allclose(ext[-1], cont, atol=1e-12)
+
+
+def test_table_keeps_the_newest_packet_per_sender():
+    table = NeighbourTable((0, 2), t_max=5)
+    table.receive([_straight_packet(7), _straight_packet(3)])
+    table.receive([_straight_packet(5)])
+    assert table.newest[2].sent_step == 7
+    table.receive([Packet(9, 8, 1, np.zeros((16, 5)), np.zeros((15, 5)))])
+    assert 9 not in table.newest
+
+
+def test_freshness_is_interval_plus_t_max():
+    table = NeighbourTable((2,), t_max=5)
+    table.receive([_straight_packet(10)])      # interval 5
+    assert table.fresh(2, 20) is not None
+    assert table.fresh(2, 21) is None

@@ -1,0 +1,94 @@
+"""Scenario files: the shipped ones load; each broken file gives its own, specific error."""
+
+from pathlib import Path
+
+import pytest
+
+from uuvsim import scenario
+
+SMOKE = Path(str(scenario.resolve("smoke"))).read_text()
+
+
+@pytest.mark.parametrize("name", scenario.shipped())
+def test_shipped_scenarios_load(name):
+    sc = scenario.load(name)
+    assert sc.name == name
+    assert sc.steps > 0 and sc.controller.horizon == 15 and sc.controller.h_max == 5
+
+
+def test_shipped_names():
+    assert {"sim1", "sim2", "smoke"} <= set(scenario.shipped())
+    assert scenario.load("sim2").steps == 7500
+    assert scenario.load("sim1").steps == 4000
+    assert len(scenario.load("smoke").follower_ids) == 3
+
+
+def test_paper_parameters_are_the_papers():
+    c = scenario.load("sim2").controller
+    assert c.q1 == (1, 3, 4, 6, 5) and c.r1 == (8, 8, 8, 2, 2) and c.q2 == (1, 1, 3, 3, 8)
+    assert c.tau_max == (350, 350, 350, 150, 150) and c.feso.a1 == 0.85
+    sc = scenario.load("sim2")
+    assert sc.dt_s == 0.2 and sc.channel.t_max == 5 and sc.plant.perturbation == 0.15
+
+
+BROKEN = [
+    ("unknown top-level key", ("seed = 0", "seed = 0\ncolour = 'red'"), "colour: unknown key"),
+    ("unknown nested key", ("hbar = 2.0", "hbar = 2.0\nhbarr = 3.0"),
+     "controller.hbarr: unknown key"),
+    ("wrong type", ("seed = 0", "seed = 'zero'"), "seed: expected an integer"),
+    ("float for int", ("h_max = 5 ", "h_max = 5.5 "), "controller.h_max: expected an integer"),
+    ("negative period", ("dt_s = 0.2", "dt_s = -0.2"), "dt_s: the control period must be"),
+    ("H_max < 1", ("h_max = 5 ", "h_max = 0 "), "controller.h_max: must be >= 1"),
+    ("H_max > N", ("h_max = 5 ", "h_max = 16 "), "controller.h_max: must not exceed horizon"),
+    ("hbar < 1", ("hbar = 2.0", "hbar = 0.5"), "controller.hbar: must be >= 1"),
+    ("short vector", ("q1 = [1.0, 3.0, 4.0, 6.0, 5.0]", "q1 = [1.0, 3.0]"),
+     "controller.q1: expected 5 values, got 2"),
+    ("bad choice", ('interval = "held"', 'interval = "sometimes"'),
+     "controller.interval: must be one of"),
+    ("offset of a missing vehicle", ("edges = [[0, 1], [0, 2], [1, 3]]",
+                                     "edges = [[0, 1], [0, 2], [1, 3], [3, 9]]"),
+     "names a vehicle that does not exist"),
+    ("not a spanning tree", ("edges = [[0, 1], [0, 2], [1, 3]]", "edges = [[0, 1], [0, 2]]"),
+     "followers [3] are not reachable from node 0"),
+    ("leader hears", ("edges = [[0, 1], [0, 2], [1, 3]]",
+                      "edges = [[0, 1], [0, 2], [1, 3], [1, 0]]"), "the virtual leader hears"),
+    ("duplicate follower", ("id = 3", "id = 2"), "duplicate follower id"),
+    ("missing key", ("t_max = 5               # T_max\n", ""), "channel.t_max: missing key"),
+    ("Routh-Hurwitz", ("b3 = 1.0", "b3 = 20.0"), "controller.feso.b3: must be < 2 b1 b2"),
+    ("a1 out of range", ("a1 = 0.85", "a1 = 0.5"), "controller.feso.a1: must be in"),
+    ("loss out of range", ("loss = 0.0", "loss = 1.5"), "channel.loss: must be in [0, 1)"),
+    ("not TOML", ("seed = 0", "seed = = 0"), "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("case, edit, message", BROKEN, ids=[b[0] for b in BROKEN])
+def test_broken_scenarios(tmp_path, case, edit, message):
+    old, new = edit
+    assert old in SMOKE, f"test edit for {case} no longer applies"
+    path = tmp_path / "broken.toml"
+    path.write_text(SMOKE.replace(old, new, 1))
+    with pytest.raises(scenario.ScenarioError) as err:
+        scenario.load(str(path))
+    assert str(path) in str(err.value)
+    assert message in str(err.value)
+
+
+def test_discontinuous_path(tmp_path):
+    text = scenario.resolve("sim2").read_text().replace(
+        "start = [50.0, 0.0, 63.90486225480862]", "start = [51.0, 0.0, 63.90486225480862]")
+    path = tmp_path / "gap.toml"
+    path.write_text(text)
+    with pytest.raises(scenario.ScenarioError, match=r"leader.segments\[1\]: starts 1 m away"):
+        scenario.load(str(path))
+
+
+def test_unknown_scenario_name():
+    with pytest.raises(scenario.ScenarioError, match="no such scenario.*shipped: "):
+        scenario.load("atlantis")
+
+
+def test_overrides():
+    sc = scenario.with_overrides(scenario.load("smoke"), seed=4, duration_s=10.0)
+    assert (sc.seed, sc.steps) == (4, 50)
+    with pytest.raises(scenario.ScenarioError, match="--duration"):
+        scenario.with_overrides(scenario.load("smoke"), duration_s=1e6)
