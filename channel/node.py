@@ -23,8 +23,8 @@ def run(args, scenario: Scenario, log) -> int:
     live = node.Liveness(mailbox)
     stop = node.Stopper()
 
-    def sender_alive(j: int) -> bool:
-        return live.alive("leader", j) if j == LEADER_ID else live.alive("vehicle", j)
+    def sender_expected(j: int) -> bool:
+        return live.expected("leader", j) if j == LEADER_ID else live.expected("vehicle", j)
 
     with node.connect(args, ROLE, 0, log) as b:
         b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body))
@@ -39,7 +39,7 @@ def run(args, scenario: Scenario, log) -> int:
         timeout = node.START_TIMEOUT_S
         for k in range(start, scenario.steps):
             def ready(k=k) -> bool:
-                return bool(stop) or all(mailbox.has(topics.TX, j, k) or not sender_alive(j)
+                return bool(stop) or all(mailbox.has(topics.TX, j, k) or not sender_expected(j)
                                          for j in senders)
             if not mailbox.wait(ready, timeout):
                 missing = [j for j in senders if not mailbox.has(topics.TX, j, k)]

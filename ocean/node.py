@@ -42,7 +42,7 @@ def run(args, scenario: Scenario, log) -> int:
                 b.publish(topics.STATE, i, k, codec.State(eta=states[i][0], nu=states[i][1]))
 
             def ready(k=k) -> bool:
-                return all(mailbox.has(topics.COMMAND, i, k) or not live.alive("vehicle", i)
+                return all(mailbox.has(topics.COMMAND, i, k) or not live.expected("vehicle", i)
                            for i in ids)
 
             mailbox.wait(ready, args.deadline)

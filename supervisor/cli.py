@@ -44,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="wall-clock deadline of every lockstep wait (s)")
     up.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     up.add_argument("--log-level", default="INFO")
+    sub.add_parser("reproduce", help="paper reproductions and benchmarks (long; see --help)",
+                   add_help=False)
     return p
 
 
@@ -76,6 +78,12 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
 
 
 def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["reproduce"]:
+        from supervisor import reproduce
+
+        reproduce.main(argv[1:])
+        return
     p = build_parser()
     args = p.parse_args(argv)
     logging.basicConfig(level=getattr(args, "log_level", "INFO").upper(), stream=sys.stderr,

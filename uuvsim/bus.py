@@ -30,6 +30,8 @@ LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 LEASE_MS = 1000
 #: How long a client keeps trying to reach the router at start-up (ms).
 CONNECT_TIMEOUT_MS = 10000
+#: Longest sleep of a lockstep wait between two looks at its condition (s).
+POLL_S = 0.05
 log = logging.getLogger(__name__)
 
 
@@ -228,12 +230,16 @@ class Mailbox:
                 del self._items[key]
 
     def wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
-        """Waits until ``ready()`` (evaluated under the lock) or the deadline; True if ready."""
+        """Waits until ``ready()`` (evaluated under the lock) or the deadline; True if ready.
+
+        ``ready`` is re-evaluated on every put and notify, and at least every POLL_S (it may
+        depend on time, e.g. a grace period).
+        """
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while not ready():
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
-                self.cond.wait(left)
+                self.cond.wait(min(left, POLL_S))
             return True

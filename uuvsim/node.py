@@ -12,6 +12,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 
 from uuvsim import bus, scenario, topics
 
@@ -73,21 +74,36 @@ class Stopper:
         return self.event.is_set()
 
 
+#: How long a producer that just died is still waited for (s): its last messages and the news
+#: of its death travel on different Zenoh threads, and the death may be seen first.
+DEATH_GRACE_S = 0.25
+
+
 class Liveness:
     """Which processes of the run are alive now, from their liveliness tokens."""
 
     def __init__(self, mailbox: bus.Mailbox):
         self.mailbox = mailbox
         self._count: dict[tuple[str, int], int] = {}
+        self._died_at: dict[tuple[str, int], float] = {}
 
     def on_change(self, role: str, ident: int, alive: bool) -> None:
         with self.mailbox.cond:
             key = (role, ident)
             self._count[key] = max(0, self._count.get(key, 0) + (1 if alive else -1))
+            if self._count[key] == 0:
+                self._died_at[key] = time.monotonic()
             self.mailbox.cond.notify_all()
 
     def alive(self, role: str, ident: int) -> bool:
         return self._count.get((role, ident), 0) > 0
+
+    def expected(self, role: str, ident: int) -> bool:
+        """Alive, or died less than DEATH_GRACE_S ago: a producer to wait for."""
+        if self.alive(role, ident):
+            return True
+        died = self._died_at.get((role, ident))
+        return died is not None and time.monotonic() - died < DEATH_GRACE_S
 
     def wait_for(self, members: list[tuple[str, int]], timeout_s: float) -> bool:
         """Waits until every (role, id) in ``members`` is alive; True if they all are."""

@@ -1,0 +1,132 @@
+"""The Zenoh bus on loopback: a run-time port, cross-process delivery, validation, no exposure."""
+
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from uuvsim import bus, codec, topics
+
+
+def _sockets(pid: int) -> list[tuple[str, str, int, str]]:
+    """(proto, local ip, port, state) of every TCP/UDP socket that process ``pid`` holds."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    found = []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        with open(f"/proc/{pid}/net/{proto}") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                if cols[9] not in inodes:
+                    continue
+                addr, port = cols[1].split(":")
+                raw = bytes.fromhex(addr)
+                if len(raw) == 4:
+                    ip = socket.inet_ntop(socket.AF_INET, raw[::-1])
+                else:
+                    words = [raw[i:i + 4][::-1] for i in range(0, 16, 4)]
+                    ip = socket.inet_ntop(socket.AF_INET6, b"".join(words))
+                found.append((proto, ip, int(port, 16), cols[3]))
+    return found
+
+
+@pytest.fixture
+def router():
+    session, endpoint = bus.open_router()
+    try:
+        yield endpoint
+    finally:
+        session.close()
+
+
+def test_router_port_is_chosen_at_run_time(router):
+    assert router.startswith("tcp/127.0.0.1:")
+    port = int(router.rsplit(":", 1)[1])
+    assert port not in (0, 7447)
+    second, endpoint2 = bus.open_router()
+    try:
+        assert endpoint2 != router
+    finally:
+        second.close()
+
+
+PUBLISHER = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from uuvsim import bus, codec, topics
+    endpoint, run, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    with bus.Bus(endpoint, run, "ocean", 0) as b:
+        time.sleep(1.0)                      # let the subscription reach the router
+        for k in range(n):
+            b.publish(topics.STATE, 1, k, codec.State(eta=np.full(5, k), nu=np.zeros(5)))
+        b.publish(topics.STATE, 2, 0, codec.State(eta=np.zeros(5), nu=np.zeros(5)))
+        time.sleep(0.5)
+""")
+
+
+def test_two_processes_exchange_messages(router):
+    got, lock = [], threading.Lock()
+    with bus.Bus(router, "bus-test", "supervisor", 0) as b:
+        def on_state(m, i):
+            with lock:
+                got.append((i, m.step, m.body.eta[0]))
+        b.subscribe(topics.STATE, on_state)
+        child = subprocess.run([sys.executable, "-c", PUBLISHER, router, "bus-test", "200"],
+                               timeout=60, capture_output=True, text=True)
+        assert child.returncode == 0, child.stderr
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and len(got) < 201:
+            time.sleep(0.05)
+    assert [(i, k, e) for i, k, e in got if i == 1] == [(1, k, float(k)) for k in range(200)]
+    assert (2, 0, 0.0) in got
+
+
+def test_other_runs_are_not_heard(router):
+    got = []
+    with bus.Bus(router, "run-a", "supervisor", 0) as a, bus.Bus(router, "run-b", "ocean", 0) as b:
+        a.subscribe(topics.STATE, lambda m, i: got.append(m))
+        time.sleep(0.5)
+        b.publish(topics.STATE, 1, 0, codec.State(eta=np.zeros(5), nu=np.zeros(5)))
+        time.sleep(0.5)
+    assert got == []
+
+
+def test_spoofed_and_malformed_messages_are_counted_and_dropped(router):
+    got = []
+    with bus.Bus(router, "spoof", "channel", 0) as rx, bus.Bus(router, "spoof", "ocean", 0) as tx:
+        rx.subscribe(topics.COMMAND, lambda m, i: got.append((i, m.id)))
+        time.sleep(0.5)
+        good = codec.encode("vehicle", 3, 0, codec.Command(tau=np.zeros(5)))
+        spoofed = codec.encode("vehicle", 4, 0, codec.Command(tau=np.zeros(5)))
+        wrong_role = codec.encode("ocean", 3, 0, codec.Command(tau=np.zeros(5)))
+        key = tx.keys.key(topics.COMMAND, 3)
+        for payload in (good, spoofed, wrong_role, b"garbage"):
+            tx.session.put(key, payload)
+        tx.session.put(tx.keys.base + "/cmd/x", good)
+        time.sleep(0.5)
+    assert got == [(3, 3)]
+    assert rx.rejected == 4
+
+
+def test_nothing_listens_beyond_loopback(router):
+    with bus.Bus(router, "exposure", "ocean", 0):
+        time.sleep(0.3)
+        socks = _sockets(os.getpid())
+    listening = [s for s in socks if s[0].startswith("tcp") and s[3] == "0A"]
+    assert listening, "the router should listen somewhere"
+    assert all(ip == "127.0.0.1" for _, ip, _, _ in listening), listening
+    # No scouting: no UDP socket at all (multicast scouting would bind 0.0.0.0:7446).
+    assert [s for s in socks if s[0].startswith("udp")] == []
