@@ -48,7 +48,7 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("stopped at step %d", k)
                 return 0
             timeout = args.deadline
-            sent = 0
+            node.report_health(b, k)
             for j in senders:
                 tx = mailbox.take(topics.TX, j, k)
                 if tx is not None and tx.packet is not None:
@@ -57,7 +57,6 @@ def run(args, scenario: Scenario, log) -> int:
                                  f"{tx.packet.sent_step} on tx/{j} at step {k}")
                         continue
                     channel.submit(k, tx.packet)
-                    sent += 1
             mailbox.discard_before(k + 1)
             deliveries, stale = [], 0
             if k + 1 < scenario.steps:
@@ -68,7 +67,8 @@ def run(args, scenario: Scenario, log) -> int:
             totals = channel.totals()
             b.publish(topics.CHANNEL, None, k, codec.ChannelReport(
                 sent=totals["sent"], dropped=totals["dropped"], stale=stale,
-                in_flight=channel.in_flight, delivered=tuple(deliveries), rejected=b.rejected))
+                in_flight=channel.in_flight, delivered=tuple(deliveries)))
+        node.report_health(b, scenario.steps, final=True)
         log.info("done: %s", channel.totals())
     return 0
 

@@ -34,8 +34,10 @@ def run(args, scenario: Scenario, log) -> int:
             mailbox.discard_before(k + 1)
             packet = leader_packet(path, k, scenario.controller.horizon, scenario.dt_s)
             b.publish(topics.TX, LEADER_ID, k, codec.Tx(packet=packet))
+            node.report_health(b, k)
             k += 1
             timeout = args.deadline
+        node.report_health(b, k, final=True)
         log.info("done at step %d", k)
     return 0
 

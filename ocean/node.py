@@ -37,6 +37,7 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("stopped at step %d", k)
                 return 0
             b.publish(topics.CLOCK, None, k, codec.Clock(t_s=k * scenario.dt_s))
+            node.report_health(b, k)
             states = {i: plant.measurement(i) for i in ids}
             for i in ids:
                 b.publish(topics.STATE, i, k, codec.State(eta=states[i][0], nu=states[i][1]))
@@ -60,7 +61,8 @@ def run(args, scenario: Scenario, log) -> int:
                 nu=np.array([states[i][1] for i in ids]),
                 tau=np.array([p[i].tau for i in ids]),
                 tau_d=np.array([p[i].tau_equivalent for i in ids]),
-                silent=silent, late=late, rejected=b.rejected))
+                silent=silent, late=late))
+        node.report_health(b, scenario.steps, final=True)
         log.info("done")
     return 0
 

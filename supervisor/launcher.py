@@ -112,6 +112,7 @@ class Collector:
     channel_dropped: int = 0
     in_flight: int = 0
     rejected_by: dict[str, int] = field(default_factory=dict)
+    own_rejected: int = 0
 
     def __post_init__(self):
         self.path = ReferencePath(self.scenario.leader)
@@ -126,7 +127,6 @@ class Collector:
         with self.lock:
             if i in self.builder.broadcasts:
                 self.builder.add_telemetry(i, t.triggered, t.fallback)
-                self.rejected_by[f"vehicle-{i}"] = t.rejected
             if self.recorder is not None:
                 self.recorder.add_telemetry(m.step, i, t.triggered, t.interval, t.nu_ref,
                                             t.disturbance)
@@ -137,10 +137,14 @@ class Collector:
             self.delivered += len(r.delivered)
             self.channel_sent, self.channel_dropped = r.sent, r.dropped
             self.in_flight = r.in_flight
-            self.rejected_by["channel"] = r.rejected
             if self.recorder is not None:
                 self.recorder.add_channel(m.step, [d.delay for d in r.delivered], r.dropped,
                                           r.in_flight)
+
+    def on_health(self, m: codec.Message, _i) -> None:
+        with self.lock:
+            key = f"{m.role}-{m.id}"
+            self.rejected_by[key] = max(self.rejected_by.get(key, 0), m.body.rejected)
 
     def drain(self) -> None:
         """Adds every plant message that is next in step order."""
@@ -153,7 +157,6 @@ class Collector:
                 errors = self.builder.add_step(k, etas, eta0)
                 for i in p.late:
                     self.builder.deadline_misses[i] += 1
-                self.rejected_by["ocean"] = p.rejected
                 if self.recorder is not None:
                     truth = {i: (p.eta[n], p.nu[n], p.tau[n], p.tau_d[n])
                              for n, i in enumerate(p.ids)}
@@ -164,7 +167,7 @@ class Collector:
         self.drain()
         self.builder.channel = {"sent": self.channel_sent, "delivered": self.delivered,
                                 "dropped": self.channel_dropped}
-        self.builder.rejected = sum(self.rejected_by.values())
+        self.builder.rejected = sum(self.rejected_by.values()) + self.own_rejected
 
 
 class Progress:
@@ -245,6 +248,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             b.subscribe(topics.PLANT, collector.on_plant)
             b.subscribe(topics.TELEMETRY, collector.on_telemetry)
             b.subscribe(topics.CHANNEL, collector.on_channel)
+            b.subscribe(topics.HEALTH, collector.on_health)
             b.declare_alive()
             roles = [("ocean", None), ("leader", None), ("channel", None)]
             roles += [("vehicle", i) for i in scenario.follower_ids]
@@ -281,6 +285,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 collector.drain()
                 time.sleep(0.05)
             end_children(children)
+            collector.own_rejected = b.rejected
             collector.finish()
     finally:
         end_children(children)

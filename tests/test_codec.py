@@ -23,12 +23,13 @@ EXAMPLES = [
     codec.Clock(t_s=12.4),
     codec.Telemetry(triggered=True, interval=3, fallback=False, tau=rng.normal(size=5),
                     nu_ref=rng.normal(size=5), disturbance=rng.normal(size=5),
-                    solve_ms=np.array([4.2, 0.3]), rejected=2),
+                    solve_ms=np.array([4.2, 0.3])),
     codec.PlantTruth(ids=(1, 2), eta=rng.normal(size=(2, 5)), nu=rng.normal(size=(2, 5)),
                      tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
-                     silent=(2,), late=(), rejected=0),
+                     silent=(2,), late=()),
     codec.ChannelReport(sent=10, dropped=1, stale=0, in_flight=3,
-                        delivered=(codec.Delivery(0, 1, 3),), rejected=0),
+                        delivered=(codec.Delivery(0, 1, 3),)),
+    codec.Health(rejected=4),
     codec.Control(action="kill", target=3, value=0, text=""),
 ]
 

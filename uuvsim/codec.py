@@ -108,7 +108,7 @@ class Telemetry:
     current H; ``fallback``: the outer or inner solver failed and the shifted previous solution
     was used; ``tau``: commanded thrust; ``nu_ref``: the outer loop's velocity reference;
     ``disturbance``: the FESO estimate as a body force (N, N m); ``solve_ms``: outer and inner
-    solve times; ``deadline_misses`` and ``rejected``: running counters.
+    solve times.
     """
 
     KIND: typing.ClassVar[str] = "telemetry"
@@ -119,7 +119,6 @@ class Telemetry:
     nu_ref: np.ndarray = _array(5)
     disturbance: np.ndarray = _array(5)
     solve_ms: np.ndarray = _array(2)
-    rejected: int
 
 
 @dataclass(frozen=True)
@@ -140,8 +139,6 @@ class PlantTruth:
     #: but past the deadline.
     silent: tuple[int, ...]
     late: tuple[int, ...]
-    #: Messages the ocean has rejected so far.
-    rejected: int
 
 
 @dataclass(frozen=True)
@@ -163,7 +160,13 @@ class ChannelReport:
     stale: int
     in_flight: int
     delivered: tuple[Delivery, ...]
-    #: Messages the channel has rejected so far.
+
+
+@dataclass(frozen=True)
+class Health:
+    """any process -> supervisor: how many received messages it has rejected so far."""
+
+    KIND: typing.ClassVar[str] = "health"
     rejected: int
 
 
@@ -180,7 +183,7 @@ class Control:
 
 KINDS: dict[str, type] = {cls.KIND: cls for cls in
                           (State, Command, Tx, Inbox, Clock, Telemetry, PlantTruth,
-                           ChannelReport, Control)}
+                           ChannelReport, Health, Control)}
 
 
 @dataclass(frozen=True)

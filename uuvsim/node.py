@@ -14,12 +14,14 @@ import sys
 import threading
 import time
 
-from uuvsim import bus, scenario, topics
+from uuvsim import bus, codec, scenario, topics
 
 #: Default wall-clock deadline of one wait (s): a producer silent for longer is skipped.
 DEFAULT_DEADLINE_S = 5.0
 #: How long processes wait at start for the others to appear (s).
 START_TIMEOUT_S = 60.0
+#: A process reports its count of rejected messages every this many steps, and at its end.
+HEALTH_EVERY = 25
 
 
 def parser(role: str, description: str) -> argparse.ArgumentParser:
@@ -114,6 +116,12 @@ def fleet(scenario) -> list[tuple[str, int]]:
     """Every process of a run but the supervisor: whom the ocean waits for before step 0."""
     return ([("leader", 0), ("channel", 0)]
             + [("vehicle", i) for i in scenario.follower_ids])
+
+
+def report_health(b: bus.Bus, step: int, final: bool = False) -> None:
+    """Publishes this process's rejected-message count (every HEALTH_EVERY steps, and last)."""
+    if final or step % HEALTH_EVERY == 0:
+        b.publish(topics.HEALTH, None, step, codec.Health(rejected=b.rejected))
 
 
 def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:
