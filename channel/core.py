@@ -2,11 +2,11 @@
 
 A packet broadcast by UUV_j at step k reaches each UUV_i with an edge j -> i at step k + d,
 1 <= min_delay <= d <= T_max (paper: delays are bounded integer multiples of T), unless it is
-lost (Bernoulli). Every link has its own generator seeded from (scenario seed, j, i) and draws
-the loss and the delay of every packet, so a run does not depend on the order packets are
-submitted in, nor on which other links carry traffic. A packet older than T_max on arrival is
-dropped as stale (it cannot happen with these delay draws; outages later can make it happen).
-The receiver keeps only the newest packet per sender (vehicle.neighbours).
+lost (Bernoulli), or falls into a scheduled outage of its link or of one of its ends. Every
+link has its own generator seeded from (scenario seed, j, i) and draws the loss and the delay of
+every packet, so a run does not depend on the order packets are submitted in, nor on which
+other links carry traffic. A packet older than T_max on arrival is dropped as stale. The
+receiver keeps only the newest packet per sender (vehicle.neighbours).
 """
 
 from __future__ import annotations
@@ -63,6 +63,15 @@ class AcousticChannel:
             for j, i in scenario.fleet.edges}
         self.stats = {edge: LinkStats() for edge in scenario.fleet.edges}
         self._flight: list[_InFlight] = []
+        dt = scenario.dt_s
+        #: (first step, end step, link or None, node or None) of every scheduled outage.
+        self.outages = [(f.step(dt), f.end_step(dt), f.link, None if f.link else f.target)
+                        for f in scenario.faults if f.action == "outage"]
+
+    def down(self, k: int, j: int, i: int) -> bool:
+        """Whether the link j -> i is in an outage at step k."""
+        return any(start <= k < end and (link == (j, i) or node in (j, i))
+                   for start, end, link, node in self.outages)
 
     @property
     def in_flight(self) -> int:
@@ -80,7 +89,7 @@ class AcousticChannel:
             stats.sent += 1
             u = rng.random()
             d = self.delay_model.draw(rng)
-            if u < self.loss:
+            if u < self.loss or self.down(k, packet.sender, i):
                 stats.dropped += 1
                 lost += 1
                 continue

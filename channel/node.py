@@ -1,9 +1,10 @@
 """The channel process: carries prediction packets along the scenario's graph with delay/loss.
 
 It publishes ``rx/i`` of step 0 (empty) at start; then per step k it waits for ``tx/j`` of step
-k from every live sender (the leader and the vehicles), submits the packets in sender order,
-and publishes ``rx/i`` of step k + 1 for every follower (possibly empty) and a ``channel``
-report for the supervisor.
+k from every live sender (the leader and the member vehicles: a restarted vehicle counts from the
+step the ocean gave it, announced on ``control``), submits the packets in sender order, and
+publishes ``rx/i`` of step k + 1 for every follower (possibly empty) and a ``channel`` report
+for the supervisor.
 """
 
 from __future__ import annotations
@@ -21,13 +22,21 @@ def run(args, scenario: Scenario, log) -> int:
     senders = (LEADER_ID, *ids)
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
-    stop = node.Stopper()
+    members = node.Membership(live, ids, args.start_step)
+    stop = node.Stopper(args.supervisor_pid)
 
-    def sender_expected(j: int) -> bool:
-        return live.expected("leader", j) if j == LEADER_ID else live.expected("vehicle", j)
+    def sender_expected(j: int, k: int) -> bool:
+        return live.expected("leader", j) if j == LEADER_ID else members.expected(j, k)
+
+    def on_control(m, _i) -> None:
+        c = m.body
+        if c.action == "join" and c.target in ids:
+            members.join(c.target, c.value)
+            log.info("vehicle %d joins at step %d", c.target, c.value)
 
     with node.connect(args, ROLE, 0, log) as b:
         b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body))
+        b.subscribe(topics.CONTROL, on_control)
         b.watch_alive(live.on_change)
         b.declare_alive()
         start = args.start_step
@@ -39,8 +48,8 @@ def run(args, scenario: Scenario, log) -> int:
         timeout = node.START_TIMEOUT_S
         for k in range(start, scenario.steps):
             def ready(k=k) -> bool:
-                return bool(stop) or all(mailbox.has(topics.TX, j, k) or not sender_expected(j)
-                                         for j in senders)
+                return bool(stop) or all(mailbox.has(topics.TX, j, k)
+                                         or not sender_expected(j, k) for j in senders)
             if not mailbox.wait(ready, timeout):
                 missing = [j for j in senders if not mailbox.has(topics.TX, j, k)]
                 log.warning("step %d: no broadcast from %s before the deadline", k, missing)

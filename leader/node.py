@@ -14,7 +14,7 @@ def run(args, scenario: Scenario, log) -> int:
     path = ReferencePath(scenario.leader)
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
-    stop = node.Stopper()
+    stop = node.Stopper(args.supervisor_pid)
     with node.connect(args, ROLE, LEADER_ID, log) as b:
         b.subscribe(topics.CLOCK, lambda m, _i: mailbox.put(topics.CLOCK, None, m.step, True))
         b.watch_alive(live.on_change)

@@ -1,12 +1,18 @@
 """The ocean process: owns every true plant and the clock, and paces the lockstep.
 
 Per step k: publish ``clock`` and ``state/i`` for every follower; wait for ``cmd/i`` of step k
-from every live vehicle (wall-clock deadline); integrate every plant; publish ``plant`` (the
+from every member vehicle (wall-clock deadline); integrate every plant; publish ``plant`` (the
 truth of step k, for the supervisor). A vehicle without a command for step k is silent: its
-thrust is zeroed or held (scenario ``plant.silent_thrust``).
+thrust is zeroed or held (scenario ``plant.silent_thrust``); its plant drifts on.
+
+A (re)started vehicle asks the ``join`` queryable; the ocean answers with the step it joins at
+(a few steps ahead, so that the channel hears of it in time), and tells the channel on
+``control``.
 """
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 
@@ -15,6 +21,8 @@ from uuvsim import bus, codec, node, topics
 from uuvsim.scenario import Scenario
 
 ROLE = "ocean"
+#: A joining vehicle starts this many steps after the ocean's current step.
+JOIN_MARGIN = 5
 
 
 def run(args, scenario: Scenario, log) -> int:
@@ -22,11 +30,24 @@ def run(args, scenario: Scenario, log) -> int:
     ids = scenario.follower_ids
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
-    stop = node.Stopper()
+    members = node.Membership(live, ids, args.start_step)
+    stop = node.Stopper(args.supervisor_pid)
+    current = {"step": args.start_step}
     with node.connect(args, ROLE, 0, log) as b:
+
+        def on_join(parameters: str) -> bytes:
+            i = node.query_id(parameters, ids)
+            step = current["step"] + JOIN_MARGIN
+            members.join(i, step)
+            b.publish(topics.CONTROL, None, current["step"],
+                      codec.Control(action="join", target=i, value=step, text=""))
+            log.info("vehicle %d joins at step %d", i, step)
+            return json.dumps({"step": step}).encode()
+
         b.subscribe(topics.COMMAND, lambda m, i: mailbox.put(topics.COMMAND, i, m.step,
                                                               m.body.tau))
         b.watch_alive(live.on_change)
+        b.queryable(topics.JOIN_QUERY, on_join)
         b.declare_alive()
         if not live.wait_for(node.fleet(scenario), node.START_TIMEOUT_S):
             log.error("the fleet did not come up within %.0f s", node.START_TIMEOUT_S)
@@ -36,6 +57,7 @@ def run(args, scenario: Scenario, log) -> int:
             if stop:
                 log.info("stopped at step %d", k)
                 return 0
+            current["step"] = k
             b.publish(topics.CLOCK, None, k, codec.Clock(t_s=k * scenario.dt_s))
             node.report_health(b, k)
             states = {i: plant.measurement(i) for i in ids}
@@ -43,14 +65,14 @@ def run(args, scenario: Scenario, log) -> int:
                 b.publish(topics.STATE, i, k, codec.State(eta=states[i][0], nu=states[i][1]))
 
             def ready(k=k) -> bool:
-                return all(mailbox.has(topics.COMMAND, i, k) or not live.expected("vehicle", i)
+                return all(mailbox.has(topics.COMMAND, i, k) or not members.expected(i, k)
                            for i in ids)
 
             mailbox.wait(ready, args.deadline)
             commands = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
             mailbox.discard_before(k + 1)
             silent = tuple(i for i in ids if commands[i] is None)
-            late = tuple(i for i in silent if live.alive("vehicle", i))
+            late = tuple(i for i in silent if members.expected(i, k))
             if late:
                 log.warning("step %d: no command from %s before the deadline", k, list(late))
             plant.step(k, commands)

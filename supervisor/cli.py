@@ -1,4 +1,9 @@
-"""The ``supervisor`` command line: ``up`` runs a scenario (DESIGN.md section 1)."""
+"""The ``supervisor`` command line (DESIGN.md section 1).
+
+``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I`` and ``status`` talk to
+a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine;
+``reproduce`` runs the benchmarks (supervisor.reproduce).
+"""
 
 from __future__ import annotations
 
@@ -10,8 +15,8 @@ import sys
 import threading
 from pathlib import Path
 
-from supervisor import launcher, summary
-from uuvsim import node, scenario
+from supervisor import fleet, launcher, summary
+from uuvsim import bus, node, scenario, topics
 
 
 def _positive(kind):
@@ -44,6 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="wall-clock deadline of every lockstep wait (s)")
     up.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     up.add_argument("--log-level", default="INFO")
+    for action, text in (("kill", "SIGKILL a vehicle"),
+                         ("restart", "restart a vehicle (killing it first if it runs)"),
+                         ("stop", "SIGSTOP a vehicle (a hung process)"),
+                         ("cont", "SIGCONT a stopped vehicle")):
+        f = sub.add_parser(action, help=text)
+        f.add_argument("target", type=int, help="vehicle id")
+        f.add_argument("--run", help="run id (default: the only run going)")
+    st = sub.add_parser("status", help="the processes of a running fleet")
+    st.add_argument("--run", help="run id (default: the only run going)")
     sub.add_parser("reproduce", help="paper reproductions and benchmarks (long; see --help)",
                    add_help=False)
     return p
@@ -77,6 +91,38 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     return status
 
 
+def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
+    runs = fleet.running()
+    if args.run is not None:
+        runs = [r for r in runs if r["run"] == args.run]
+    if not runs:
+        p.exit(2, f"{p.prog}: error: no running fleet"
+                  f"{f' with run id {args.run}' if args.run else ''} on this machine\n")
+    if len(runs) > 1:
+        names = ", ".join(r["run"] for r in runs)
+        p.exit(2, f"{p.prog}: error: several runs are going ({names}): choose one with --run\n")
+    run = runs[0]
+    params = "action=status" if args.command == "status" else \
+        f"action={args.command}&target={args.target}"
+    with bus.Bus(run["endpoint"], run["run"], "supervisor", 1) as b:
+        reply = b.ask(topics.SUPERVISOR_QUERY, params, timeout_s=10.0)
+    if reply is None:
+        print(f"error: the supervisor of run {run['run']} did not answer", file=sys.stderr)
+        return 1
+    answer = json.loads(reply)
+    if "error" in answer:
+        print(f"error: {answer['error']}", file=sys.stderr)
+        return 1
+    if args.command == "status":
+        print(f"run {answer['run']} ({answer['scenario']}): step {answer['step']}/"
+              f"{answer['steps']}")
+        for name, proc in answer["processes"].items():
+            print(f"  {name:12} pid {proc['pid']:>7}  {proc['state']}")
+    else:
+        print(answer["ok"])
+    return 0
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["reproduce"]:
@@ -90,4 +136,4 @@ def main(argv=None) -> None:
                         format="%(asctime)s supervisor %(levelname)s %(message)s")
     if args.command == "up":
         raise SystemExit(cmd_up(args, p))
-    raise SystemExit(json.dumps({"error": f"unknown command {args.command}"}))
+    raise SystemExit(cmd_fault(args, p))

@@ -2,19 +2,16 @@
 
 The supervisor opens the Zenoh router on 127.0.0.1 (kernel-chosen port) unless ``--connect``
 names an existing one, starts ``ocean``, ``leader``, ``channel`` and one ``vehicle`` per
-follower with :mod:`subprocess` (never fork after Zenoh is open), and subscribes to ``plant``,
-``telemetry`` and ``channel``: it is the only writer of ``run.rrd`` and ``summary.json``.
-Children are ended by their PIDs (SIGTERM, then SIGKILL), also when the supervisor is
-interrupted; their logs are ``<role>.log`` in the run folder.
+follower (supervisor.fleet), and subscribes to ``plant``, ``telemetry``, ``channel`` and
+``health``: it is the only writer of ``run.rrd`` and ``summary.json``. Children are ended by
+their PIDs (SIGTERM, then SIGKILL), also when the supervisor is interrupted; their logs are
+``<role>.log`` in the run folder.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -24,77 +21,13 @@ from pathlib import Path
 from leader.path import ReferencePath
 from supervisor import inprocess
 from supervisor import summary as summary_mod
+from supervisor.fleet import Fleet, register
 from supervisor.recording import Recorder
 from uuvsim import bus, codec, topics
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
-#: How long children get to exit after SIGTERM before SIGKILL (s).
-TERM_GRACE_S = 5.0
 PROGRESS_EVERY_S = 2.0
-
-
-@dataclass
-class Child:
-    role: str
-    ident: int
-    popen: subprocess.Popen
-    log_path: Path
-    expected_exit: bool = False
-
-    @property
-    def name(self) -> str:
-        return self.role if self.role != "vehicle" else f"vehicle-{self.ident}"
-
-
-def child_command(role: str, ident: int | None, endpoint: str, run_id: str, scenario_path: Path,
-                  scenario: Scenario, deadline_s: float, start_step: int = 0) -> list[str]:
-    cmd = [sys.executable, "-m", role, "--connect", endpoint, "--run", run_id,
-           "--scenario", str(scenario_path), "--seed", str(scenario.seed),
-           "--duration", repr(scenario.duration_s), "--deadline", repr(deadline_s)]
-    if ident is not None:
-        cmd += ["--id", str(ident)]
-    if start_step:
-        cmd += ["--start-step", str(start_step)]
-    return cmd
-
-
-def spawn(role: str, ident: int | None, cmd: list[str], out_dir: Path) -> Child:
-    name = role if ident is None else f"{role}-{ident}"
-    log_path = out_dir / f"{name}.log"
-    handle = open(log_path, "ab")  # noqa: SIM115 - the child owns it from here on
-    try:
-        popen = subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, start_new_session=True)
-    finally:
-        handle.close()
-    return Child(role, 0 if ident is None else ident, popen, log_path)
-
-
-def write_processes(out_dir: Path, run_id: str, endpoint: str, children: list[Child]) -> None:
-    """``processes.json``: the run id, the router endpoint and every child's PID, for the
-    fault commands and for tests that must clean up even after a supervisor crash."""
-    data = {"run": run_id, "endpoint": endpoint, "supervisor_pid": os.getpid(),
-            "children": {c.name: c.popen.pid for c in children}}
-    tmp = out_dir / "processes.json.tmp"
-    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(out_dir / "processes.json")
-
-
-def end_children(children: list[Child], grace_s: float = TERM_GRACE_S) -> None:
-    """SIGTERM every child still running, then SIGKILL those that outlive ``grace_s``."""
-    for c in children:
-        if c.popen.poll() is None:
-            c.expected_exit = True
-            c.popen.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + grace_s
-    for c in children:
-        left = max(0.0, deadline - time.monotonic())
-        try:
-            c.popen.wait(timeout=left)
-        except subprocess.TimeoutExpired:
-            c.popen.kill()
-            c.popen.wait()
 
 
 @dataclass
@@ -231,48 +164,62 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
 def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id: str,
                   stop: threading.Event, connect: str | None, deadline_s: float,
                   record: bool = True) -> tuple[dict, int]:
-    """Runs the fleet as processes; returns (summary, exit status)."""
+    """Runs the fleet as processes; returns (summary, exit status).
+
+    The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
+    the channel dies (status 1). A vehicle that dies unexpectedly is logged and the run goes on
+    without it (status 1 at the end); the leader likewise.
+    """
     start = time.perf_counter()
     router = None
     if connect is None:
         router, endpoint = bus.open_router()
     else:
         endpoint = connect
-    children: list[Child] = []
     status = 0
     recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
     collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder)
     progress = Progress(scenario)
+    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s)
+    scheduled = sorted((f.step(scenario.dt_s), n, f) for n, f in enumerate(scenario.faults)
+                       if f.action != "outage")
+    registration = None
+    reported: set[int] = set()
     try:
         with bus.Bus(endpoint, run_id, "supervisor", 0) as b:
             b.subscribe(topics.PLANT, collector.on_plant)
             b.subscribe(topics.TELEMETRY, collector.on_telemetry)
             b.subscribe(topics.CHANNEL, collector.on_channel)
             b.subscribe(topics.HEALTH, collector.on_health)
+            b.queryable(topics.SUPERVISOR_QUERY, fleet.answer)
             b.declare_alive()
-            roles = [("ocean", None), ("leader", None), ("channel", None)]
-            roles += [("vehicle", i) for i in scenario.follower_ids]
-            for role, ident in roles:
-                cmd = child_command(role, ident, endpoint, run_id, scenario_path, scenario,
-                                    deadline_s)
-                children.append(spawn(role, ident, cmd, out_dir))
-            write_processes(out_dir, run_id, endpoint, children)
+            fleet.start_all()
+            registration = register(run_id, endpoint, out_dir)
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
-                     len(children), out_dir)
-            ocean = children[0]
+                     len(fleet.children), out_dir)
             while not stop.is_set():
                 collector.drain()
+                fleet.progress_step = collector.next_step
                 progress.show(collector.next_step, collector.builder.broadcasts,
                               collector.in_flight)
-                failed = [c for c in children if c.popen.poll() not in (None, 0)
-                          and not c.expected_exit]
-                if failed:
-                    for c in failed:
-                        log.error("%s exited with status %s (see %s)", c.name,
-                                  c.popen.returncode, c.log_path)
+                while scheduled and scheduled[0][0] <= collector.next_step:
+                    _, _, fault = scheduled.pop(0)
+                    log.warning("scheduled fault at t = %.1f s: %s %d", fault.at_s,
+                                fault.action, fault.target)
+                    fleet.act(fault.action, fault.target)
+                failed = [c for c in fleet.unexpected_exits() if c.popen.pid not in reported]
+                for c in failed:
+                    reported.add(c.popen.pid)
+                    log.error("%s exited with status %s (see %s)", c.name,
+                              c.popen.returncode, c.log_path)
                     status = 1
+                if any(c.role in ("ocean", "channel") for c in failed):
+                    log.error("the run cannot go on without the %s: ending it at step %d",
+                              " and the ".join(c.role for c in failed
+                                               if c.role in ("ocean", "channel")),
+                              collector.next_step)
                     break
-                if ocean.popen.poll() is not None:
+                if fleet.children["ocean"].popen.poll() is not None:
                     break
                 time.sleep(0.05)
             if stop.is_set():
@@ -280,20 +227,24 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 status = 130
             # Let the last messages arrive, then end whoever is left.
             wait_until = time.monotonic() + 2.0
-            while time.monotonic() < wait_until and any(c.popen.poll() is None
-                                                        for c in children):
+            while time.monotonic() < wait_until and any(
+                    c.popen.poll() is None for c in fleet.children.values()):
                 collector.drain()
                 time.sleep(0.05)
-            end_children(children)
+            fleet.end()
             collector.own_rejected = b.rejected
+            for i, n in fleet.restarts.items():
+                collector.builder.restarts[i] = n
             collector.finish()
     finally:
-        end_children(children)
+        fleet.end()
         progress.done()
         if recorder is not None:
             recorder.close()
         if router is not None:
             router.close()
+        if registration is not None:
+            registration.unlink(missing_ok=True)
     if status == 0 and collector.next_step < scenario.steps:
         log.error("the run ended at step %d of %d", collector.next_step, scenario.steps)
         status = 1

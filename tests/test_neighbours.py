@@ -1,6 +1,7 @@
 """Neighbour information (paper section 3.1): newest per sender, aged shift, extrapolation."""
 
 import numpy as np
+import pytest
 
 from uuvsim import model
 from uuvsim.codec import Packet
@@ -30,18 +31,18 @@ def test_extrapolates_with_the_last_velocity_instead_of_zeros():
     np.testing.assert_allclose(eta[:, 0], 0.1 * np.arange(30, 46), atol=1e-12)
 
 
-def test_extrapolation_follows_a_turn():
-    dt, r = 0.2, 0.05
+def test_extrapolation_goes_straight_at_the_last_attitude():
+    dt, r, q = 0.2, 0.05, 0.03
     eta = [np.zeros(5)]
-    nu_row = np.array([0.5, 0, 0, 0, r])
+    nu_row = np.array([0.5, 0.1, 0, q, r])
     for _ in range(15):
         eta.append(np.array(model.euler_eta(eta[-1], nu_row, dt)))
     p = Packet(sender=1, sent_step=0, interval=5, eta=np.array(eta), nu=np.tile(nu_row, (15, 1)))
-    ext, _ = shifted(p, 5, 15, dt)
-    cont = eta[-1]
-    for _ in range(5):
-        cont = np.array(model.euler_eta(cont, nu_row, dt))
-    np.testing.assert_allclose(ext[-1], cont, atol=1e-12)
+    ext, _ = shifted(p, 40, 15, dt)                 # aged through an outage
+    np.testing.assert_allclose(ext[:, 3:], np.tile(eta[-1][3:], (16, 1)))  # attitude held
+    step = np.diff(ext[:, :3], axis=0)
+    np.testing.assert_allclose(step, np.tile(step[0], (15, 1)), atol=1e-12)  # a straight line
+    assert np.linalg.norm(step[0]) == pytest.approx(dt * np.hypot(0.5, 0.1))
 
 
 def test_table_keeps_the_newest_packet_per_sender():

@@ -30,6 +30,8 @@ LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 LEASE_MS = 1000
 #: How long a client keeps trying to reach the router at start-up (ms).
 CONNECT_TIMEOUT_MS = 10000
+#: How long a closing session waits for its last messages to leave (s).
+FLUSH_S = 0.2
 #: Longest sleep of a lockstep wait between two looks at its condition (s).
 POLL_S = 0.05
 log = logging.getLogger(__name__)
@@ -91,6 +93,10 @@ class Bus:
         self.close()
 
     def close(self) -> None:
+        # zenoh-python has no flush: give the last puts time to leave before the session goes
+        # (a process's final messages, e.g. the ocean's last step, were otherwise lost).
+        if self._publishers:
+            time.sleep(FLUSH_S)
         self._keep.clear()
         self._publishers.clear()
         self.session.close()
@@ -100,12 +106,13 @@ class Bus:
     def publish(self, stream: topics.Stream, ident: int | None, step: int, body) -> None:
         """Publishes ``body`` on ``stream`` (for vehicle ``ident``), stamped with ``step``."""
         key = self.keys.key(stream, ident)
-        pub = self._publishers.get(key)
-        if pub is None:
-            pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE)
-            self._publishers[key] = pub
+        with self._lock:  # callbacks publish too
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE)
+                self._publishers[key] = pub
         envelope_id = self.ident if ident is None else ident
         pub.put(codec.encode(self.role, envelope_id, step, body))
 

@@ -8,7 +8,9 @@ token (only then can others count on it), and steps in lockstep (DESIGN.md secti
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -20,6 +22,8 @@ from uuvsim import bus, codec, scenario, topics
 DEFAULT_DEADLINE_S = 5.0
 #: How long processes wait at start for the others to appear (s).
 START_TIMEOUT_S = 60.0
+#: How often a child checks that its supervisor is still there (s).
+PARENT_POLL_S = 0.2
 #: A process reports its count of rejected messages every this many steps, and at its end.
 HEALTH_EVERY = 25
 
@@ -35,6 +39,8 @@ def parser(role: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--deadline", type=float, default=DEFAULT_DEADLINE_S,
                    help="wall-clock deadline of every wait (s)")
     p.add_argument("--start-step", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--supervisor-pid", type=int, help="end when this process (the parent "
+                   "that started us) is gone")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -62,12 +68,27 @@ def setup_logging(level: str, role: str, ident: int | None = None) -> logging.Lo
 
 
 class Stopper:
-    """Turns SIGTERM and SIGINT into a flag the step loop polls, so the session always closes."""
+    """Turns SIGTERM and SIGINT into a flag the step loop polls, so the session always closes.
 
-    def __init__(self):
+    With ``parent_pid`` (the supervisor that started us) it also sets the flag when that parent
+    is gone, so that a SIGKILLed supervisor leaves no orphan behind.
+    """
+
+    def __init__(self, parent_pid: int | None = None):
         self.event = threading.Event()
         signal.signal(signal.SIGTERM, self._handle)
         signal.signal(signal.SIGINT, self._handle)
+        if parent_pid is not None:
+            threading.Thread(target=self._watch, args=(parent_pid,), daemon=True).start()
+
+    def _watch(self, parent_pid: int) -> None:
+        while not self.event.is_set():
+            if os.getppid() != parent_pid:
+                logging.getLogger(__name__).error("the supervisor (pid %d) is gone: ending",
+                                                  parent_pid)
+                self.event.set()
+                return
+            time.sleep(PARENT_POLL_S)
 
     def _handle(self, *_):
         self.event.set()
@@ -84,38 +105,104 @@ DEATH_GRACE_S = 0.25
 class Liveness:
     """Which processes of the run are alive now, from their liveliness tokens."""
 
-    def __init__(self, mailbox: bus.Mailbox):
+    def __init__(self, mailbox: bus.Mailbox, on_death=None):
         self.mailbox = mailbox
+        self.on_death = on_death
         self._count: dict[tuple[str, int], int] = {}
         self._died_at: dict[tuple[str, int], float] = {}
 
     def on_change(self, role: str, ident: int, alive: bool) -> None:
         with self.mailbox.cond:
             key = (role, ident)
-            self._count[key] = max(0, self._count.get(key, 0) + (1 if alive else -1))
-            if self._count[key] == 0:
+            before = self._count.get(key, 0)
+            self._count[key] = max(0, before + (1 if alive else -1))
+            if before > 0 and self._count[key] == 0:
                 self._died_at[key] = time.monotonic()
+                if self.on_death is not None:
+                    self.on_death(role, ident)
             self.mailbox.cond.notify_all()
+
+    def recently_died(self, role: str, ident: int) -> bool:
+        died = self._died_at.get((role, ident))
+        return died is not None and time.monotonic() - died < DEATH_GRACE_S
 
     def alive(self, role: str, ident: int) -> bool:
         return self._count.get((role, ident), 0) > 0
 
     def expected(self, role: str, ident: int) -> bool:
         """Alive, or died less than DEATH_GRACE_S ago: a producer to wait for."""
-        if self.alive(role, ident):
-            return True
-        died = self._died_at.get((role, ident))
-        return died is not None and time.monotonic() - died < DEATH_GRACE_S
+        return self.alive(role, ident) or self.recently_died(role, ident)
 
     def wait_for(self, members: list[tuple[str, int]], timeout_s: float) -> bool:
         """Waits until every (role, id) in ``members`` is alive; True if they all are."""
         return self.mailbox.wait(lambda: all(self.alive(r, i) for r, i in members), timeout_s)
 
 
+class Membership:
+    """Which vehicles take part in step k (for the ocean and the channel).
+
+    Every vehicle of the scenario is a member from the first step. One that dies leaves (after
+    the grace period for its last messages); one that (re)starts takes part again only from
+    the step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`).
+    """
+
+    def __init__(self, live: Liveness, ids, start_step: int):
+        self.live = live
+        self.join_step: dict[int, int] = {i: start_step for i in ids}
+        self.left: set[int] = set()
+        live.on_death = self._on_death
+
+    def _on_death(self, role: str, ident: int) -> None:
+        if role == "vehicle":
+            self.left.add(ident)
+
+    def join(self, i: int, step: int) -> None:
+        with self.live.mailbox.cond:
+            self.join_step[i] = step
+            self.left.discard(i)
+            self.live.mailbox.cond.notify_all()
+
+    def expected(self, i: int, k: int) -> bool:
+        """Whether vehicle i's message of step k is to be waited for."""
+        start = self.join_step.get(i)
+        if start is None or k < start:
+            return False
+        if i in self.left:
+            return self.live.recently_died("vehicle", i)
+        return self.live.expected("vehicle", i)
+
+
 def fleet(scenario) -> list[tuple[str, int]]:
     """Every process of a run but the supervisor: whom the ocean waits for before step 0."""
     return ([("leader", 0), ("channel", 0)]
             + [("vehicle", i) for i in scenario.follower_ids])
+
+
+def query_id(parameters: str, ids) -> int:
+    """The vehicle id of a query's ``id=I`` parameter; ValueError for anything else."""
+    fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+    try:
+        i = int(fields["id"])
+    except (KeyError, ValueError):
+        raise ValueError(f"expected id=<vehicle>, got {parameters!r}") from None
+    if i not in ids:
+        raise ValueError(f"no vehicle {i} in this run")
+    return i
+
+
+def join(b: bus.Bus, ident: int, log: logging.Logger, timeout_s: float = START_TIMEOUT_S) -> int:
+    """Asks the ocean for the step this vehicle (re)joins at (request/reply)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        reply = b.ask(topics.JOIN_QUERY, f"id={ident}", timeout_s=2.0)
+        if reply is not None:
+            answer = json.loads(reply)
+            if "step" in answer:
+                log.info("joining at step %d", answer["step"])
+                return int(answer["step"])
+            raise RuntimeError(f"join refused: {answer}")
+        time.sleep(0.2)
+    raise TimeoutError("the ocean did not answer the join request")
 
 
 def report_health(b: bus.Bus, step: int, final: bool = False) -> None:

@@ -37,7 +37,7 @@ CHANNEL = Stream("channel", codec.ChannelReport, ("channel",), False)
 #: Every process's running count of rejected messages; the envelope says who it is.
 HEALTH = Stream("health", codec.Health, ("ocean", "leader", "channel", "vehicle"), False)
 #: Requests to the supervisor (kill, restart, status, ...) and its orders to processes.
-CONTROL = Stream("control", codec.Control, ("supervisor",), False)
+CONTROL = Stream("control", codec.Control, ("supervisor", "ocean"), False)
 STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, HEALTH, CONTROL)
 _BY_NAME = {s.name: s for s in STREAMS}
 #: Liveliness tokens: ``uuvf/<run>/alive/<role>/<id>/<incarnation>``.

@@ -4,9 +4,11 @@ UUV_i keeps, per sender j, only the newest packet received (t_k^ij = max{t_l^j <
 uses it at step k shifted by its age a = k - sent_step: eta_j(s | k) = eta_j^b(s + a | sent).
 
 Beyond the broadcast horizon eq. 9 pads with zeros; a zero pose in a formation cost would pull
-the vehicle towards the NED origin, so instead we extrapolate: the last predicted pose is rolled
-on with the last predicted body velocity through f1 (eq. 17). On the helices and lines of the
-paper's paths a constant body velocity is exact.
+the vehicle towards the NED origin, so instead we extrapolate: the last predicted pose moves on
+in a straight line at its last attitude with the last predicted linear body velocity (f1 of eq.
+17 with the angular rates set to zero). Rolling the angular rates on as well would be exact on
+a helix, but a packet that has aged through an outage would then spin its pose round; on the
+paper's paths the straight line is off by about 1 cm after 10 extrapolated steps.
 
 A packet is *fresh* while its age is at most its sender's interval plus T_max: the sender
 promised its next packet within ``interval`` steps and the channel delivers within T_max, so an
@@ -30,6 +32,8 @@ def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarr
     eta = np.empty((length + 1, model.DOF))
     nu = np.empty((length + 1, model.DOF))
     last_nu = packet.nu[-1]
+    straight = last_nu.copy()
+    straight[model.Q] = straight[model.R] = 0.0
     pose = packet.eta[-1]
     for s in range(length + 1):
         idx = s + age
@@ -39,9 +43,9 @@ def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarr
         else:
             if s == 0:  # the whole window lies beyond the horizon: roll from its end
                 for _ in range(idx - (n_eta - 1)):
-                    pose = np.array(model.euler_eta(pose, last_nu, dt))
+                    pose = np.array(model.euler_eta(pose, straight, dt))
             else:
-                pose = np.array(model.euler_eta(eta[s - 1], last_nu, dt))
+                pose = np.array(model.euler_eta(eta[s - 1], straight, dt))
             eta[s] = pose
     return eta, nu
 

@@ -2,8 +2,9 @@
 
 Per step k it waits for ``state/i`` and ``rx/i`` of step k, runs
 :meth:`vehicle.controller.DrmpcController.step`, and publishes ``cmd/i`` (its thrust),
-``tx/i`` (its packet, or an explicit "nothing sent") and ``telemetry/i``. If it fell behind (it
-was stopped, or was slow), it jumps to the newest state it has and says so.
+``tx/i`` (its packet, or an explicit "nothing sent") and ``telemetry/i``. Started with
+``--join`` (a restart), or after it fell behind (it was stopped, or was too slow), it asks the
+ocean for the step to join at and starts there from its true state.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ def run(args, scenario: Scenario, log) -> int:
     controller = DrmpcController(scenario, i)
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
-    stop = node.Stopper()
+    stop = node.Stopper(args.supervisor_pid)
     with node.connect(args, ROLE, i, log) as b:
         b.subscribe(topics.STATE, lambda m, _i: mailbox.put(topics.STATE, i, m.step, m.body),
                     ident=i)
@@ -34,31 +35,33 @@ def run(args, scenario: Scenario, log) -> int:
                     ident=i)
         b.watch_alive(live.on_change)
         b.declare_alive()
-        k = args.start_step
+        k = node.join(b, i, log) if args.join else args.start_step
         timeout = node.START_TIMEOUT_S
         while k < scenario.steps and not stop:
             def ready(k=k) -> bool:
                 return bool(stop) or (mailbox.has(topics.STATE, i, k)
                                       and mailbox.has(topics.INBOX, i, k))
-            if not mailbox.wait(ready, timeout):
+            got = mailbox.wait(ready, timeout)
+            if stop:
+                break
+            newest = mailbox.newest(topics.STATE, i)
+            if newest is not None and newest > k:
+                # The ocean went on without us (we were stopped, or too slow): we are no longer
+                # a member. Join again, from the true state and with no neighbour information.
+                log.warning("fell behind at step %d (the ocean is at %d): joining again",
+                            k, newest)
+                k = node.join(b, i, log)
+                controller.started = False
+                mailbox.discard_before(k)
+                continue
+            if not got:
                 if not live.alive("ocean", 0) or not live.alive("channel", 0):
                     log.error("step %d: the ocean or the channel is gone", k)
                     return 1
-                newest = mailbox.newest(topics.STATE, i)
-                if newest is not None and newest > k:
-                    log.warning("fell behind: jumping from step %d to %d", k, newest)
-                    k = newest
                 continue
-            if stop:
-                break
             timeout = args.deadline
             state = mailbox.take(topics.STATE, i, k)
             inbox = mailbox.take(topics.INBOX, i, k)
-            newest = mailbox.newest(topics.STATE, i)
-            if newest is not None and newest > k:
-                log.warning("fell behind: skipping from step %d to %d", k, newest)
-                k = newest
-                continue
             mailbox.discard_before(k + 1)
             out = controller.step(k, state.eta, state.nu, inbox.packets)
             b.publish(topics.COMMAND, i, k, codec.Command(tau=out.tau))
@@ -77,6 +80,8 @@ def run(args, scenario: Scenario, log) -> int:
 def main() -> None:
     p = node.parser(ROLE, "DRMPC controller of one follower UUV.")
     p.add_argument("--id", type=int, required=True, help="follower id (1..n)")
+    p.add_argument("--join", action="store_true",
+                   help="join a running fleet at a step agreed with the ocean (restart)")
     args = p.parse_args()
     log = node.setup_logging(args.log_level, ROLE, args.id)
     scenario = node.load_scenario(args, p)

@@ -8,6 +8,7 @@ Problem P_{i,1} of UUV_i at a trigger step, over N steps with the Euler kinemati
          nu(s) = nu(s-1) + dnu(s),  nu(-1) = measured nu
          |nu(s)| <= nu_max, |dnu(s)| <= dnu_max                                       (eq. 19)
          ||eta_i0(N)||^2_P1 <= sigma_1 + slack,  slack >= 0
+         |theta(s)| <= THETA_LIMIT (soft)
 
 with eta_i0(s) = eta(s) - eta_0(s) - Delta_i and eta_ij(s) = eta(s) - eta_j(s) - (Delta_i -
 Delta_j). The interval weights are w_s = 1/hbar for s < H and 1 after (eq. 18).
@@ -36,8 +37,11 @@ import numpy as np
 from uuvsim import model
 from uuvsim.scenario import ControllerConfig
 
-#: Pitch bound of the prediction (rad): keeps J(eta) away from its singularity at pi/2.
+#: Pitch bound of the prediction (rad), kept away from J(eta)'s singularity at pi/2. It is soft
+#: (squared-hinge penalty THETA_PENALTY): a vehicle restarted after it drifted with no thrust
+#: may be pitched beyond it, and a hard bound would leave it with no feasible plan at all.
 THETA_LIMIT = 1.0
+THETA_PENALTY = 1e3
 #: ipopt from a cold start (no multipliers yet) ...
 _IPOPT_COLD = {
     "expand": True,
@@ -123,6 +127,9 @@ class OuterNmpc:
                 eij = eta - nb[:, s] - (offset - nb_off)
                 stage += active[j] * ca.sumsqr(ca.sqrt(q1n) * eij)
             cost += weights[s] * stage
+            theta = eta_next[model.THETA]
+            cost += THETA_PENALTY * (ca.fmax(0, theta - THETA_LIMIT) ** 2
+                                     + ca.fmax(0, -theta - THETA_LIMIT) ** 2)
             eta, nu = eta_next, nu_s
         slack = ca.SX.sym("slack")
         w.append(slack)
@@ -150,8 +157,6 @@ class OuterNmpc:
             ubx[self._idx_dnu[s]] = np.asarray(c.dnu_max)
             lbx[self._idx_nu[s]] = -np.asarray(c.nu_max)
             ubx[self._idx_nu[s]] = np.asarray(c.nu_max)
-            lbx[self._idx_eta[s][model.THETA]] = -THETA_LIMIT
-            ubx[self._idx_eta[s][model.THETA]] = THETA_LIMIT
         lbx[-1], ubx[-1] = 0.0, np.inf
         self._lbx, self._ubx = lbx, ubx
         self._lbg = np.concatenate([np.zeros(self._ng_eq), [-np.inf]])

@@ -1,0 +1,259 @@
+"""The supervisor's child processes, and the faults it injects into them.
+
+:class:`Fleet` starts every process of a run with :mod:`subprocess` (never fork after Zenoh is
+open), each in its own session so that a Ctrl-C in the terminal reaches the supervisor only, and
+each told the supervisor's PID so that it ends itself if the supervisor dies (uuvsim.node).
+Faults act on vehicles by PID: ``kill`` (SIGKILL), ``restart`` (kill if running, start again
+with ``--join``), ``stop`` (SIGSTOP: a hung vehicle) and ``cont`` (SIGCONT). The same actions
+come from the command line (``python -m supervisor kill 3``, through the queryable of
+:meth:`Fleet.answer`) or from the scenario's ``[[faults]]``.
+
+Runs announce themselves in a registry folder (``registry_dir()``), so that the fault commands
+find the running supervisor by run id, or the only one running.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from uuvsim.scenario import Scenario
+
+log = logging.getLogger("supervisor")
+#: How long children get to exit after SIGTERM before SIGKILL (s).
+TERM_GRACE_S = 5.0
+INFRASTRUCTURE = ("ocean", "leader", "channel")
+
+
+@dataclass
+class Child:
+    role: str
+    ident: int
+    popen: subprocess.Popen
+    log_path: Path
+    expected_exit: bool = False
+    stopped: bool = False
+
+    @property
+    def name(self) -> str:
+        return self.role if self.role != "vehicle" else f"vehicle-{self.ident}"
+
+    def state(self) -> str:
+        if self.popen.poll() is not None:
+            return f"exited ({self.popen.returncode})"
+        return "stopped" if self.stopped else "running"
+
+
+class Fleet:
+    """Every child process of one run, guarded by a lock (fault commands come from Zenoh's
+    threads while the main loop polls)."""
+
+    def __init__(self, scenario: Scenario, scenario_path: Path, endpoint: str, run_id: str,
+                 out_dir: Path, deadline_s: float):
+        self.scenario = scenario
+        self.scenario_path = scenario_path
+        self.endpoint = endpoint
+        self.run_id = run_id
+        self.out_dir = out_dir
+        self.deadline_s = deadline_s
+        self.children: dict[str, Child] = {}
+        self.retired: list[Child] = []
+        self.restarts = {i: 0 for i in scenario.follower_ids}
+        self.lock = threading.RLock()
+        self.progress_step = 0
+
+    # --- starting ----------------------------------------------------------------------------
+
+    def command(self, role: str, ident: int | None, join: bool = False) -> list[str]:
+        sc = self.scenario
+        cmd = [sys.executable, "-m", role, "--connect", self.endpoint, "--run", self.run_id,
+               "--scenario", str(self.scenario_path), "--seed", str(sc.seed),
+               "--duration", repr(sc.duration_s), "--deadline", repr(self.deadline_s),
+               "--supervisor-pid", str(os.getpid())]
+        if ident is not None:
+            cmd += ["--id", str(ident)]
+        if join:
+            cmd.append("--join")
+        return cmd
+
+    def spawn(self, role: str, ident: int | None, join: bool = False) -> Child:
+        name = role if ident is None else f"{role}-{ident}"
+        log_path = self.out_dir / f"{name}.log"
+        with open(log_path, "ab") as handle:
+            popen = subprocess.Popen(self.command(role, ident, join), stdout=handle,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     start_new_session=True)
+        child = Child(role, 0 if ident is None else ident, popen, log_path)
+        with self.lock:
+            old = self.children.get(child.name)
+            if old is not None:
+                self.retired.append(old)
+            self.children[child.name] = child
+        self.write_processes()
+        return child
+
+    def start_all(self) -> None:
+        for role in INFRASTRUCTURE:
+            self.spawn(role, None)
+        for i in self.scenario.follower_ids:
+            self.spawn("vehicle", i)
+
+    def write_processes(self) -> None:
+        """``processes.json``: run id, router endpoint and every child's PID (for the fault
+        commands, and for tests that must clean up even after a supervisor crash)."""
+        with self.lock:
+            data = {"run": self.run_id, "endpoint": self.endpoint,
+                    "supervisor_pid": os.getpid(),
+                    "children": {c.name: c.popen.pid for c in self.children.values()},
+                    "retired": [c.popen.pid for c in self.retired]}
+        _write_json(self.out_dir / "processes.json", data)
+
+    # --- faults ------------------------------------------------------------------------------
+
+    def _vehicle(self, i: int) -> Child:
+        if i not in self.scenario.follower_ids:
+            raise ValueError(f"no vehicle {i} in this run (followers: "
+                             f"{list(self.scenario.follower_ids)})")
+        return self.children[f"vehicle-{i}"]
+
+    def kill(self, i: int) -> str:
+        with self.lock:
+            c = self._vehicle(i)
+            if c.popen.poll() is not None:
+                return f"vehicle {i} is not running"
+            c.expected_exit = True
+            c.popen.kill()
+        c.popen.wait()
+        log.warning("fault: killed vehicle %d (pid %d)", i, c.popen.pid)
+        return f"killed vehicle {i} (pid {c.popen.pid})"
+
+    def restart(self, i: int) -> str:
+        with self.lock:
+            c = self._vehicle(i)
+            if c.popen.poll() is None:
+                self.kill(i)
+            new = self.spawn("vehicle", i, join=True)
+            self.restarts[i] += 1
+        log.warning("fault: restarted vehicle %d (pid %d)", i, new.popen.pid)
+        return f"restarted vehicle {i} (pid {new.popen.pid})"
+
+    def stop(self, i: int) -> str:
+        with self.lock:
+            c = self._vehicle(i)
+            if c.popen.poll() is not None:
+                return f"vehicle {i} is not running"
+            c.popen.send_signal(signal.SIGSTOP)
+            c.stopped = True
+        log.warning("fault: stopped vehicle %d (SIGSTOP)", i)
+        return f"stopped vehicle {i} (SIGSTOP)"
+
+    def cont(self, i: int) -> str:
+        with self.lock:
+            c = self._vehicle(i)
+            if c.popen.poll() is not None:
+                return f"vehicle {i} is not running"
+            c.popen.send_signal(signal.SIGCONT)
+            c.stopped = False
+        log.warning("fault: continued vehicle %d (SIGCONT)", i)
+        return f"continued vehicle {i} (SIGCONT)"
+
+    def status(self) -> dict:
+        with self.lock:
+            return {"run": self.run_id, "scenario": self.scenario.name,
+                    "step": self.progress_step, "steps": self.scenario.steps,
+                    "processes": {c.name: {"pid": c.popen.pid, "state": c.state()}
+                                  for c in self.children.values()},
+                    "restarts": {str(i): n for i, n in self.restarts.items()}}
+
+    def act(self, action: str, target: int) -> str:
+        handlers = {"kill": self.kill, "restart": self.restart, "stop": self.stop,
+                    "cont": self.cont}
+        if action not in handlers:
+            raise ValueError(f"unknown action {action!r} (one of {', '.join(handlers)})")
+        return handlers[action](target)
+
+    def answer(self, parameters: str) -> bytes:
+        """The supervisor's queryable: ``action=kill&target=3``, ``action=status``."""
+        fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+        try:
+            action = fields.get("action", "")
+            if action == "status":
+                return json.dumps(self.status()).encode()
+            target = int(fields.get("target", ""))
+            return json.dumps({"ok": self.act(action, target)}).encode()
+        except (ValueError, KeyError) as err:
+            return json.dumps({"error": str(err)}).encode()
+
+    # --- health and the end ------------------------------------------------------------------
+
+    def unexpected_exits(self) -> list[Child]:
+        with self.lock:
+            return [c for c in self.children.values()
+                    if c.popen.poll() not in (None, 0) and not c.expected_exit]
+
+    def end(self, grace_s: float = TERM_GRACE_S) -> None:
+        """SIGCONT and SIGTERM every child still running, then SIGKILL those that outlive
+        ``grace_s``; only our own children, by PID."""
+        with self.lock:
+            everyone = list(self.children.values()) + self.retired
+        for c in everyone:
+            if c.popen.poll() is None:
+                c.expected_exit = True
+                if c.stopped:
+                    c.popen.send_signal(signal.SIGCONT)
+                c.popen.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for c in everyone:
+            try:
+                c.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.popen.kill()
+                c.popen.wait()
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+# --- the registry of running supervisors ----------------------------------------------------
+
+
+def registry_dir() -> Path:
+    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
+    path = Path(base) / f"uuvf-{os.getuid()}"
+    path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    return path
+
+
+def register(run_id: str, endpoint: str, out_dir: Path) -> Path:
+    path = registry_dir() / f"{run_id}.json"
+    _write_json(path, {"run": run_id, "endpoint": endpoint, "pid": os.getpid(),
+                       "out": str(out_dir.resolve())})
+    return path
+
+
+def running() -> list[dict]:
+    """The registered runs whose supervisor is still alive (stale entries are removed)."""
+    out = []
+    for path in sorted(registry_dir().glob("*.json")):
+        try:
+            entry = json.loads(path.read_text())
+            os.kill(int(entry["pid"]), 0)
+        except ProcessLookupError:
+            path.unlink(missing_ok=True)
+            continue
+        except (OSError, ValueError, KeyError):
+            continue
+        out.append(entry)
+    return out
