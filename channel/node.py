@@ -37,6 +37,8 @@ def run(args, scenario: Scenario, log) -> int:
     with node.connect(args, ROLE, 0, log) as b:
         b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body))
         b.subscribe(topics.CONTROL, on_control)
+        if args.realtime:
+            b.subscribe(topics.CLOCK, lambda m, _i: mailbox.put(topics.CLOCK, None, m.step, True))
         b.watch_alive(live.on_change)
         b.declare_alive()
         start = args.start_step
@@ -48,8 +50,10 @@ def run(args, scenario: Scenario, log) -> int:
         timeout = node.START_TIMEOUT_S
         for k in range(start, scenario.steps):
             def ready(k=k) -> bool:
-                return bool(stop) or all(mailbox.has(topics.TX, j, k)
-                                         or not sender_expected(j, k) for j in senders)
+                # Real time: nobody waits past the ocean's next tick.
+                return (bool(stop) or all(mailbox.has(topics.TX, j, k)
+                                          or not sender_expected(j, k) for j in senders)
+                        or (args.realtime and mailbox.has(topics.CLOCK, None, k + 1)))
             if not mailbox.wait(ready, timeout):
                 missing = [j for j in senders if not mailbox.has(topics.TX, j, k)]
                 log.warning("step %d: no broadcast from %s before the deadline", k, missing)
@@ -59,13 +63,15 @@ def run(args, scenario: Scenario, log) -> int:
             timeout = args.deadline
             node.report_health(b, k)
             for j in senders:
-                tx = mailbox.take(topics.TX, j, k)
-                if tx is not None and tx.packet is not None:
-                    if tx.packet.sender != j or tx.packet.sent_step != k:
+                # In lockstep only step k's broadcast is here; in real time late ones too.
+                for tx in mailbox.take_upto(topics.TX, j, k):
+                    if tx.packet is None:
+                        continue
+                    if tx.packet.sender != j or tx.packet.sent_step > k:
                         b.reject("tx: packet header", f"packet of {tx.packet.sender} at "
                                  f"{tx.packet.sent_step} on tx/{j} at step {k}")
                         continue
-                    channel.submit(k, tx.packet)
+                    channel.submit(tx.packet.sent_step, tx.packet)
             mailbox.discard_before(k + 1)
             deliveries, stale = [], 0
             if k + 1 < scenario.steps:
@@ -84,6 +90,8 @@ def run(args, scenario: Scenario, log) -> int:
 
 def main() -> None:
     p = node.parser(ROLE, "Acoustic-channel emulator: routing, delay and loss.")
+    p.add_argument("--realtime", action="store_true",
+                   help="the ocean ticks on the wall clock: never wait past its next tick")
     args = p.parse_args()
     log = node.setup_logging(args.log_level, ROLE)
     scenario = node.load_scenario(args, p)

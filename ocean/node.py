@@ -5,6 +5,10 @@ from every member vehicle (wall-clock deadline); integrate every plant; publish 
 truth of step k, for the supervisor). A vehicle without a command for step k is silent: its
 thrust is zeroed or held (scenario ``plant.silent_thrust``); its plant drifts on.
 
+With ``--realtime SPEED`` the ocean ticks on the wall clock instead (one step every T / SPEED
+seconds) and waits for nobody: a command that misses its tick is counted late, and applied from
+the step in which it arrived.
+
 A (re)started vehicle asks the ``join`` queryable; the ocean answers with the step it joins at
 (a few steps ahead, so that the channel hears of it in time), and tells the channel on
 ``control``.
@@ -13,6 +17,7 @@ A (re)started vehicle asks the ``join`` queryable; the ocean answers with the st
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 
@@ -53,6 +58,8 @@ def run(args, scenario: Scenario, log) -> int:
             log.error("the fleet did not come up within %.0f s", node.START_TIMEOUT_S)
             return 1
         log.info("fleet up: stepping %d steps", scenario.steps)
+        tick = scenario.dt_s / args.realtime if args.realtime else 0.0
+        t_start = time.monotonic()
         for k in range(args.start_step, scenario.steps):
             if stop:
                 log.info("stopped at step %d", k)
@@ -68,10 +75,21 @@ def run(args, scenario: Scenario, log) -> int:
                 return all(mailbox.has(topics.COMMAND, i, k) or not members.expected(i, k)
                            for i in ids)
 
-            mailbox.wait(ready, args.deadline)
-            commands = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
+            if args.realtime is None:
+                mailbox.wait(ready, args.deadline)
+                commands = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
+                silent = tuple(i for i in ids if commands[i] is None)
+            else:
+                # Real time: step k lasts one tick of the wall clock, whoever is ready. A late
+                # command (of an earlier step) is applied from the step it arrived in.
+                tick_end = t_start + (k + 1 - args.start_step) * tick
+                mailbox.wait(ready, max(0.0, tick_end - time.monotonic()))
+                on_time = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
+                silent = tuple(i for i in ids if on_time[i] is None)
+                commands = {i: on_time[i] if on_time[i] is not None
+                            else mailbox.take(topics.COMMAND, i, k - 1) for i in ids}
+                time.sleep(max(0.0, tick_end - time.monotonic()))
             mailbox.discard_before(k + 1)
-            silent = tuple(i for i in ids if commands[i] is None)
             late = tuple(i for i in silent if members.expected(i, k))
             if late:
                 log.warning("step %d: no command from %s before the deadline", k, list(late))
@@ -91,6 +109,8 @@ def run(args, scenario: Scenario, log) -> int:
 
 def main() -> None:
     p = node.parser(ROLE, "Plant server and clock of a co-simulation run.")
+    p.add_argument("--realtime", type=float, metavar="SPEED",
+                   help="tick on the wall clock, SPEED times faster than real time")
     args = p.parse_args()
     log = node.setup_logging(args.log_level, ROLE)
     scenario = node.load_scenario(args, p)

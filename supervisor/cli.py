@@ -32,9 +32,9 @@ def _positive(kind):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m supervisor",
+    p = node.Parser(prog="python -m supervisor",
                                 description="Run and supervise a multi-UUV co-simulation.")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=node.Parser)
     up = sub.add_parser("up", help="run a scenario and record it")
     up.add_argument("--scenario", default="smoke",
                     help=f"shipped name ({', '.join(scenario.shipped())}) or a TOML path "
@@ -47,6 +47,11 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--connect", help="use an existing Zenoh router at this endpoint")
     up.add_argument("--deadline", type=_positive(float), default=node.DEFAULT_DEADLINE_S,
                     help="wall-clock deadline of every lockstep wait (s)")
+    up.add_argument("--realtime", action="store_true",
+                    help="the ocean ticks on the wall clock; late commands apply when they "
+                         "arrive (processes only)")
+    up.add_argument("--speed", type=_positive(float), default=1.0,
+                    help="with --realtime: this many times faster than real time (default 1)")
     up.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     up.add_argument("--log-level", default="INFO")
     for action, text in (("kill", "SIGKILL a vehicle"),
@@ -79,12 +84,15 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     record = not args.no_record
+    if args.realtime and args.in_process:
+        p.exit(2, f"{p.prog}: error: --realtime needs the processes (not --in-process)\n")
     if args.in_process:
         result = launcher.run_in_process(sc, out_dir, run_id, stop, record)
         status = 130 if stop.is_set() else 0
     else:
         result, status = launcher.run_processes(sc, path, out_dir, run_id, stop, args.connect,
-                                                args.deadline, record)
+                                                args.deadline, record,
+                                                args.speed if args.realtime else None)
     summary.write(result, out_dir)
     print(summary.table(result))
     print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")

@@ -58,18 +58,20 @@ class Fleet:
     threads while the main loop polls)."""
 
     def __init__(self, scenario: Scenario, scenario_path: Path, endpoint: str, run_id: str,
-                 out_dir: Path, deadline_s: float):
+                 out_dir: Path, deadline_s: float, realtime: float | None = None):
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.endpoint = endpoint
         self.run_id = run_id
         self.out_dir = out_dir
         self.deadline_s = deadline_s
+        self.realtime = realtime
         self.children: dict[str, Child] = {}
         self.retired: list[Child] = []
-        self.restarts = {i: 0 for i in scenario.follower_ids}
         self.lock = threading.RLock()
         self.progress_step = 0
+        #: Every fault carried out: (step, action, target, source).
+        self.done: list[tuple[int, str, int, str]] = []
 
     # --- starting ----------------------------------------------------------------------------
 
@@ -83,6 +85,10 @@ class Fleet:
             cmd += ["--id", str(ident)]
         if join:
             cmd.append("--join")
+        if self.realtime is not None and role == "ocean":
+            cmd += ["--realtime", repr(self.realtime)]
+        if self.realtime is not None and role in ("vehicle", "channel"):
+            cmd.append("--realtime")
         return cmd
 
     def spawn(self, role: str, ident: int | None, join: bool = False) -> Child:
@@ -142,7 +148,6 @@ class Fleet:
             if c.popen.poll() is None:
                 self.kill(i)
             new = self.spawn("vehicle", i, join=True)
-            self.restarts[i] += 1
         log.warning("fault: restarted vehicle %d (pid %d)", i, new.popen.pid)
         return f"restarted vehicle {i} (pid {new.popen.pid})"
 
@@ -172,14 +177,18 @@ class Fleet:
                     "step": self.progress_step, "steps": self.scenario.steps,
                     "processes": {c.name: {"pid": c.popen.pid, "state": c.state()}
                                   for c in self.children.values()},
-                    "restarts": {str(i): n for i, n in self.restarts.items()}}
+                    "faults": [{"step": s, "action": a, "target": t, "source": src}
+                               for s, a, t, src in self.done]}
 
-    def act(self, action: str, target: int) -> str:
+    def act(self, action: str, target: int, source: str = "command") -> str:
         handlers = {"kill": self.kill, "restart": self.restart, "stop": self.stop,
                     "cont": self.cont}
         if action not in handlers:
             raise ValueError(f"unknown action {action!r} (one of {', '.join(handlers)})")
-        return handlers[action](target)
+        text = handlers[action](target)
+        with self.lock:
+            self.done.append((self.progress_step, action, target, source))
+        return text
 
     def answer(self, parameters: str) -> bytes:
         """The supervisor's queryable: ``action=kill&target=3``, ``action=status``."""

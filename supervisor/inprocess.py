@@ -92,11 +92,11 @@ def _apply(fault: Fault, controllers: dict, running: set, summary: SummaryBuilde
     joins again from the true state (a stopped process falls behind and re-joins).
     """
     i = fault.target
+    summary.add_fault(fault.step(scenario.dt_s), fault.action, i, "scenario")
     if fault.action in ("kill", "stop"):
         running.discard(i)
     elif fault.action == "restart":
         controllers[i] = DrmpcController(scenario, i)
-        summary.restarts[i] += 1
         running.add(i)
     elif fault.action == "cont":
         controllers[i].started = False

@@ -163,7 +163,7 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
 
 def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id: str,
                   stop: threading.Event, connect: str | None, deadline_s: float,
-                  record: bool = True) -> tuple[dict, int]:
+                  record: bool = True, realtime: float | None = None) -> tuple[dict, int]:
     """Runs the fleet as processes; returns (summary, exit status).
 
     The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
@@ -180,7 +180,9 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
     collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder)
     progress = Progress(scenario)
-    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s)
+    if realtime is not None:
+        deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
+    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s, realtime)
     scheduled = sorted((f.step(scenario.dt_s), n, f) for n, f in enumerate(scenario.faults)
                        if f.action != "outage")
     registration = None
@@ -206,7 +208,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                     _, _, fault = scheduled.pop(0)
                     log.warning("scheduled fault at t = %.1f s: %s %d", fault.at_s,
                                 fault.action, fault.target)
-                    fleet.act(fault.action, fault.target)
+                    fleet.act(fault.action, fault.target, "scenario")
                 failed = [c for c in fleet.unexpected_exits() if c.popen.pid not in reported]
                 for c in failed:
                     reported.add(c.popen.pid)
@@ -233,8 +235,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 time.sleep(0.05)
             fleet.end()
             collector.own_rejected = b.rejected
-            for i, n in fleet.restarts.items():
-                collector.builder.restarts[i] = n
+            for step, action, target, source in fleet.done:
+                collector.builder.add_fault(step, action, target, source)
             collector.finish()
     finally:
         fleet.end()

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from supervisor import inprocess
+from uuvsim import node
 from uuvsim import scenario as scenario_mod
 from uuvsim.scenario import Scenario
 
@@ -113,7 +114,7 @@ def table(results: list[dict]) -> str:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m supervisor reproduce", description=__doc__,
+    p = node.Parser(prog="python -m supervisor reproduce", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cases", default=",".join(CASES),
                    help=f"comma-separated subset of {','.join(CASES)}")

@@ -43,6 +43,14 @@ class SummaryBuilder:
         self.deadline_misses = {i: 0 for i in self.ids}
         self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
         self.rejected = 0
+        #: What was done to the fleet: scheduled faults, outages and fault commands.
+        self.faults: list[dict] = [
+            {"step": f.step(scenario.dt_s), "t_s": f.at_s, "action": f.action,
+             "link": list(f.link), "node": None, "until_s": f.at_s + f.duration_s,
+             "source": "scenario"} if f.link else
+            {"step": f.step(scenario.dt_s), "t_s": f.at_s, "action": f.action, "link": None,
+             "node": f.target, "until_s": f.at_s + f.duration_s, "source": "scenario"}
+            for f in scenario.faults if f.action == "outage"]
 
     def add_step(self, k: int, etas: dict[int, np.ndarray], eta0: np.ndarray) -> dict[int, float]:
         """Adds the true poses at step k; returns each follower's formation error (m)."""
@@ -64,6 +72,13 @@ class SummaryBuilder:
                 self._max[i] = max(self._max[i], err)
         self.steps = k + 1
         return errors
+
+    def add_fault(self, step: int, action: str, target: int, source: str) -> None:
+        """Records a vehicle fault (kill, restart, stop, cont) as it was carried out."""
+        self.faults.append({"step": step, "t_s": round(step * self.scenario.dt_s, 6),
+                            "action": action, "target": target, "source": source})
+        if action == "restart":
+            self.restarts[target] += 1
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool) -> None:
         self.broadcasts[i] += int(triggered)
@@ -96,6 +111,7 @@ class SummaryBuilder:
             "followers": followers,
             "channel": dict(self.channel),
             "rejected_messages": self.rejected,
+            "faults": sorted(self.faults, key=lambda f: f["step"]),
             "trajectory_sha256": self._hash.hexdigest(),
         }
 

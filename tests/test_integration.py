@@ -116,5 +116,5 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path):
     for args in (["--scenario", "atlantis"], ["--duration", "-3"], ["--seed", "x"]):
         done, _ = _up(tmp_path, "bad", *args)
         assert done.returncode == 2
-        assert done.stderr.strip().splitlines()[-1].startswith("usage:") is False
-        assert "error:" in done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and "error:" in lines[0], done.stderr

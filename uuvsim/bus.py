@@ -230,6 +230,13 @@ class Mailbox:
             steps = [s for (name, i, s) in self._items if name == stream.name and i == ident]
         return max(steps, default=None)
 
+    def take_upto(self, stream: topics.Stream, ident: int | None, step: int) -> list:
+        """Takes every message of (stream, ident) stamped at or before ``step``, in step order."""
+        with self.cond:
+            keys = sorted(k for k in self._items
+                          if k[0] == stream.name and k[1] == ident and k[2] <= step)
+            return [self._items.pop(k) for k in keys]
+
     def discard_before(self, step: int) -> None:
         """Forgets everything stamped before ``step`` (late or replayed messages)."""
         with self.cond:

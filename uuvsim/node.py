@@ -28,8 +28,15 @@ PARENT_POLL_S = 0.2
 HEALTH_EVERY = 25
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one clear error line (no usage dump) and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def parser(role: str, description: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"python -m {role}", description=description)
+    p = Parser(prog=f"python -m {role}", description=description)
     p.add_argument("--connect", required=True, help="Zenoh endpoint of the router, "
                    "e.g. tcp/127.0.0.1:7447")
     p.add_argument("--run", required=True, type=_run_id, help="run id (key namespace)")

@@ -45,6 +45,11 @@ def run(args, scenario: Scenario, log) -> int:
             if stop:
                 break
             newest = mailbox.newest(topics.STATE, i)
+            if newest is not None and newest > k and args.realtime:
+                # Real time: the ocean does not wait; take the newest state and go on.
+                log.debug("behind the wall clock: step %d -> %d", k, newest)
+                k = newest
+                continue
             if newest is not None and newest > k:
                 # The ocean went on without us (we were stopped, or too slow): we are no longer
                 # a member. Join again, from the true state and with no neighbour information.
@@ -54,16 +59,17 @@ def run(args, scenario: Scenario, log) -> int:
                 controller.started = False
                 mailbox.discard_before(k)
                 continue
-            if not got:
+            if not got and not (args.realtime and mailbox.has(topics.STATE, i, k)):
                 if not live.alive("ocean", 0) or not live.alive("channel", 0):
                     log.error("step %d: the ocean or the channel is gone", k)
                     return 1
                 continue
             timeout = args.deadline
             state = mailbox.take(topics.STATE, i, k)
-            inbox = mailbox.take(topics.INBOX, i, k)
+            # In lockstep this is step k's inbox; in real time whatever has come by now.
+            packets = [p for box in mailbox.take_upto(topics.INBOX, i, k) for p in box.packets]
             mailbox.discard_before(k + 1)
-            out = controller.step(k, state.eta, state.nu, inbox.packets)
+            out = controller.step(k, state.eta, state.nu, packets)
             b.publish(topics.COMMAND, i, k, codec.Command(tau=out.tau))
             b.publish(topics.TX, i, k, codec.Tx(packet=out.packet))
             b.publish(topics.TELEMETRY, i, k, codec.Telemetry(
@@ -80,6 +86,8 @@ def run(args, scenario: Scenario, log) -> int:
 def main() -> None:
     p = node.parser(ROLE, "DRMPC controller of one follower UUV.")
     p.add_argument("--id", type=int, required=True, help="follower id (1..n)")
+    p.add_argument("--realtime", action="store_true",
+                   help="the ocean ticks on the wall clock: skip to the newest state when late")
     p.add_argument("--join", action="store_true",
                    help="join a running fleet at a step agreed with the ocean (restart)")
     args = p.parse_args()

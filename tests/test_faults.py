@@ -1,0 +1,225 @@
+"""Robustness on loopback: killed, restarted and hung vehicles, a fuzzer, dying supervisors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from supervisor import inprocess
+from tests.conftest import pid_alive
+from uuvsim import bus, codec, scenario, topics
+
+TIMEOUT_S = 240
+
+
+def _run_id(out) -> str:
+    return json.loads((out / "processes.json").read_text())["run"]
+
+
+def _cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    done = subprocess.run([sys.executable, "-m", "supervisor", *args], capture_output=True,
+                          text=True, timeout=60)
+    if check:
+        assert done.returncode == 0, done.stderr
+    return done
+
+
+def _wait_step(out, step: int, timeout_s: float = 120.0) -> int:
+    """Polls ``supervisor status`` until the run has passed ``step``."""
+    deadline = time.monotonic() + timeout_s
+    run = None
+    while time.monotonic() < deadline:
+        if run is None and (out / "processes.json").exists():
+            run = _run_id(out)
+        if run is not None:
+            done = _cli("status", "--run", run, check=False)
+            if done.returncode == 0:
+                now = int(done.stdout.split("step ")[1].split("/")[0])
+                if now >= step:
+                    return now
+        time.sleep(0.3)
+    raise TimeoutError(f"the run did not reach step {step}")
+
+
+def _finish(p) -> tuple[int, str]:
+    _, err = p.communicate(timeout=TIMEOUT_S)
+    return p.returncode, err
+
+
+def _summary(out) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_kill_9_and_restart(tmp_path, supervisors):
+    out = tmp_path / "kill"
+    p = supervisors.start(out, "--scenario", "smoke")
+    _wait_step(out, 60)
+    pid = supervisors.children(out)["vehicle-2"]
+    os.kill(pid, signal.SIGKILL)                      # a crash, from outside the supervisor
+    killed_at = _wait_step(out, 80)
+    _wait_step(out, 110)
+    restarted = _cli("restart", "2", "--run", _run_id(out))
+    assert "restarted vehicle 2" in restarted.stdout
+    restart_step = _wait_step(out, 0)
+    status, err = _finish(p)
+    assert status == 1, err[-2000:]                   # the crash is reported ...
+    assert "vehicle-2 exited with status -9" in err
+    s = _summary(out)                                 # ... and the run went on to the end
+    assert s["steps"] == 300
+    f = s["followers"]
+    assert f["1"]["max_error_after_30s_m"] < 0.07     # the others held formation
+    assert f["3"]["settle_time_s"] < 45.0
+    assert f["2"]["restarts"] == 1
+    assert f["2"]["final_error_m"] < 0.1               # re-converged after the restart
+    assert f["2"]["settle_time_s"] - restart_step * 0.2 < 30.0
+    assert [x["action"] for x in s["faults"]] == ["restart"]
+    # The recording shows the gap (no telemetry while dead) and the rejoin.
+    reader = RrdReader(str(out / "run.rrd"))
+    steps = []
+    for c in reader.stream().filter(content="/plots/interval/uuv2", is_static=False).to_chunks():
+        steps += c.to_record_batch().column("step").to_pylist()
+    steps = sorted(steps)
+    gaps = np.diff(steps)
+    assert gaps.max() >= 20 and steps[-1] == 299
+    assert steps[int(np.argmax(gaps))] <= killed_at
+
+
+def test_stop_is_caught_by_the_deadline_and_cont_rejoins(tmp_path, supervisors):
+    out = tmp_path / "stop"
+    p = supervisors.start(out, "--scenario", "smoke", "--deadline", "0.3")
+    _wait_step(out, 60)
+    run = _run_id(out)
+    assert "stopped vehicle 2" in _cli("stop", "2", "--run", run).stdout
+    time.sleep(3.0)
+    assert "continued vehicle 2" in _cli("cont", "2", "--run", run).stdout
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    s = _summary(out)
+    f = s["followers"]["2"]
+    assert f["deadline_misses"] >= 1
+    assert f["final_error_m"] < 0.1
+    assert "joining again" in (out / "vehicle-2.log").read_text()
+    assert [x["action"] for x in s["faults"]] == ["stop", "cont"]
+
+
+def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
+    """Five bad messages for one key: random bytes, oversize, non-finite, wrong version,
+    and a spoofed sender (or a wrong role where the key names no vehicle)."""
+    rng = np.random.default_rng(abs(hash((stream.name, ident))) % 2**32)
+    envelope_id = 0 if ident is None else ident
+    role = stream.roles[0]
+    nan_body = {
+        "state": codec.State(eta=np.full(5, np.nan), nu=np.zeros(5)),
+        "cmd": codec.Command(tau=np.array([np.inf, 0, 0, 0, 0])),
+        "tx": codec.Tx(packet=codec.Packet(envelope_id, 0, 1, np.full((16, 5), np.nan),
+                                           np.zeros((15, 5)))),
+        "rx": codec.Inbox(packets=(codec.Packet(0, 0, 1, np.full((16, 5), np.nan),
+                                                np.zeros((15, 5))),)),
+        "telemetry": codec.Telemetry(True, 1, False, np.full(5, np.nan), np.zeros(5),
+                                     np.zeros(5), np.zeros(2)),
+        "clock": None, "plant": None, "channel": None, "health": None, "control": None,
+    }[stream.name]
+    valid = {"state": codec.State(eta=np.zeros(5), nu=np.zeros(5)),
+             "cmd": codec.Command(tau=np.zeros(5)), "tx": codec.Tx(packet=None),
+             "rx": codec.Inbox(packets=()),
+             "telemetry": codec.Telemetry(True, 1, False, *[np.zeros(5)] * 3, np.zeros(2)),
+             "clock": codec.Clock(t_s=0.0),
+             "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, (), ()),
+             "channel": codec.ChannelReport(0, 0, 0, 0, ()), "health": codec.Health(0),
+             "control": codec.Control("join", 2, 0, "")}[stream.name]
+    raw = codec.encode(role, envelope_id, 5, valid)
+    table = msgpack.unpackb(raw)
+    wrong_version = msgpack.packb({**table, "v": 99}, use_bin_type=True)
+    if nan_body is not None:
+        non_finite = codec.encode(role, envelope_id, 5, nan_body)
+    else:
+        non_finite = msgpack.packb({**table, "kind": "nonsense"}, use_bin_type=True)
+    if ident is not None:
+        spoofed = codec.encode(role, ident + 100, 5, valid)
+    else:
+        spoofed = codec.encode("fuzzer", 0, 5, valid)
+    oversize = b"\x00" * (codec.MAX_MESSAGE_BYTES + 10)
+    return [rng.bytes(64), oversize, non_finite, wrong_version, spoofed]
+
+
+def _fuzz(endpoint: str, run: str, ids) -> int:
+    sent = 0
+    with bus.Bus(endpoint, run, "fuzzer", 0) as b:
+        for stream in topics.STREAMS:
+            for ident in (ids if stream.per_id else [None]):
+                key = b.keys.key(stream, ident)
+                for payload in _garbage(stream, ident):
+                    b.session.put(key, payload)
+                    sent += 1
+    return sent
+
+
+def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smoke):
+    clean = inprocess.run(smoke)
+    out = tmp_path / "fuzz"
+    p = supervisors.start(out, "--scenario", "smoke")
+    _wait_step(out, 40)
+    info = json.loads((out / "processes.json").read_text())
+    sent = _fuzz(info["endpoint"], info["run"], smoke.follower_ids)
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    s = _summary(out)
+    assert s["rejected_messages"] == sent == 100
+    assert s["trajectory_sha256"] == clean["trajectory_sha256"]
+    assert s["followers"] == clean["followers"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_killing_the_supervisor_leaves_no_orphan(tmp_path, supervisors, sig):
+    out = tmp_path / sig.name
+    p = supervisors.start(out, "--scenario", "smoke")
+    _wait_step(out, 20)
+    children = supervisors.children(out)
+    p.send_signal(sig)
+    p.wait(timeout=60)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(pid_alive(pid) for pid in children.values()):
+        time.sleep(0.2)
+    assert [n for n, pid in children.items() if pid_alive(pid)] == []
+    if sig == signal.SIGTERM:
+        assert (out / "summary.json").exists()
+
+
+def test_killing_the_ocean_ends_the_run(tmp_path, supervisors):
+    out = tmp_path / "ocean"
+    p = supervisors.start(out, "--scenario", "smoke")
+    _wait_step(out, 40)
+    os.kill(supervisors.children(out)["ocean"], signal.SIGKILL)
+    status, err = _finish(p)
+    assert status == 1
+    assert "ocean exited with status -9" in err and "cannot go on without the ocean" in err
+    s = _summary(out)
+    assert 40 <= s["steps"] < 300
+    reader = RrdReader(str(out / "run.rrd"))
+    assert any(c.entity_path == "/plots/error/uuv1" for c in reader.stream().to_chunks())
+
+
+def test_scheduled_faults_run_end_to_end(tmp_path):
+    out = tmp_path / "scheduled"
+    done = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke-faults",
+                           "--out", str(out)], capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-2000:]
+    s = _summary(out)
+    actions = [(f["action"], f.get("target"), f["source"]) for f in s["faults"]]
+    assert actions == [("outage", None, "scenario"), ("kill", 2, "scenario"),
+                       ("restart", 2, "scenario")]
+    assert s["followers"]["2"]["restarts"] == 1
+    assert s["channel"]["dropped"] > 0                  # the outage of link 1 -> 3
+    assert s["followers"]["2"]["final_error_m"] < 0.1
+    assert s["followers"]["3"]["final_error_m"] < 0.1
+    sc = scenario.load("smoke-faults")
+    assert s["steps"] == sc.steps
