@@ -3,11 +3,12 @@
 Entities (NED world frame, logged as Forward-Right-Down so the viewer shows depth downwards):
 
 - ``world/leader/path`` (static): the leader's reference path; ``world/leader``: its position;
-- ``world/uuv<i>``: follower i's true position, ``world/uuv<i>/slot``: its target slot
-  eta_0 + Delta_i; ``world/uuv<i>/path`` (static, at the end): its whole trajectory;
+- ``world/uuv<i>``: follower i's true position, ``world/uuv<i>/heading``: its attitude (an
+  arrow along the body x axis), ``world/uuv<i>/slot``: its target slot eta_0 + Delta_i;
+  ``world/uuv<i>/path`` (static, at the end): its whole trajectory;
 - ``plots/error/uuv<i>``: formation error ||p_i - p_0 - Delta_i|| (m);
-- ``plots/interval/uuv<i>``: the interval H it chose (steps), ``plots/trigger/uuv<i>``: 1 at
-  each broadcast;
+- ``plots/interval/uuv<i>``: the interval H it chose (steps), ``plots/trigger/uuv<i>``: a
+  point at each broadcast; while a vehicle is silent (dead, hung) its telemetry series break;
 - ``plots/uuv<i>/eta``, ``nu``, ``tau``, ``nu_ref``, ``disturbance/estimate`` (FESO),
   ``disturbance/true`` (what the nominal model misses);
 - ``plots/channel/delay`` (mean delay of the packets delivered, steps), ``plots/channel/dropped``
@@ -27,7 +28,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from leader.path import ReferencePath
-from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES
+from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES, rotation
 from uuvsim.scenario import Scenario
 
 APP_ID = "uuv-formation"
@@ -35,6 +36,8 @@ FLUSH_EVERY = 500
 _COLOURS = [(230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180),
             (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128)]
 _LEADER_COLOUR = (255, 225, 25)
+#: Length of the heading arrow in the 3D view (m).
+HEADING_ARROW_M = 2.5
 
 
 def colour(i: int) -> tuple[int, int, int]:
@@ -81,6 +84,7 @@ class Recorder:
         self._steps: dict[str, list[int]] = defaultdict(list)
         self._archetype: dict[str, str] = {}
         self._trail: dict[int, list[np.ndarray]] = defaultdict(list)
+        self._last_telemetry: dict[int, int] = {}
         self._pending = 0
         self._static()
 
@@ -99,6 +103,8 @@ class Recorder:
             rec.log(f"world/uuv{i}", rr.Points3D.from_fields(colors=[c], radii=[0.6],
                                                              labels=[f"UUV{i}"]), static=True)
             rec.log(f"world/uuv{i}/slot", rr.Points3D.from_fields(colors=[c], radii=[0.25]),
+                    static=True)
+            rec.log(f"world/uuv{i}/heading", rr.Arrows3D.from_fields(colors=[c], radii=[0.12]),
                     static=True)
             rec.log(f"plots/error/uuv{i}", rr.SeriesLines(colors=[c], names=[f"UUV{i}"]),
                     static=True)
@@ -126,6 +132,9 @@ class Recorder:
         for i, (eta, nu, tau, tau_d) in truth.items():
             offset = np.asarray(self.scenario.follower(i).offset)
             self._add(f"world/uuv{i}", "points", k, eta[POSITION])
+            forward = rotation(eta)[:3, 0] * HEADING_ARROW_M
+            self._add(f"world/uuv{i}/heading", "arrows", k,
+                      np.concatenate([eta[POSITION], forward]))
             self._add(f"world/uuv{i}/slot", "points", k, eta0[POSITION] + offset[POSITION])
             self._add(f"plots/error/uuv{i}", "scalars", k, [errors[i]])
             self._add(f"plots/uuv{i}/eta", "scalars", k, eta)
@@ -137,6 +146,14 @@ class Recorder:
 
     def add_telemetry(self, k: int, i: int, triggered: bool, interval: int,
                       nu_ref: np.ndarray, disturbance: np.ndarray) -> None:
+        last = self._last_telemetry.get(i)
+        if last is not None and k > last + 1:   # silent in between: break the lines
+            gap = last + 1
+            self._add(f"plots/interval/uuv{i}", "scalars", gap, [np.nan])
+            self._add(f"plots/uuv{i}/nu_ref", "scalars", gap, np.full(len(nu_ref), np.nan))
+            self._add(f"plots/uuv{i}/disturbance/estimate", "scalars", gap,
+                      np.full(len(disturbance), np.nan))
+        self._last_telemetry[i] = max(k, last if last is not None else k)
         self._add(f"plots/interval/uuv{i}", "scalars", k, [float(interval)])
         if triggered:
             self._add(f"plots/trigger/uuv{i}", "scalars", k, [float(i)])
@@ -163,6 +180,8 @@ class Recorder:
             data = np.asarray(rows, dtype=float)
             if self._archetype[entity] == "points":
                 columns = rr.Points3D.columns(positions=data)
+            elif self._archetype[entity] == "arrows":
+                columns = rr.Arrows3D.columns(origins=data[:, :3], vectors=data[:, 3:])
             else:
                 columns = rr.Scalars.columns(scalars=data)
             self.rec.send_columns(entity, indexes=[rr.TimeColumn("step", sequence=steps),
