@@ -151,25 +151,21 @@ class Fleet:
         log.warning("fault: restarted vehicle %d (pid %d)", i, new.popen.pid)
         return f"restarted vehicle {i} (pid {new.popen.pid})"
 
-    def stop(self, i: int) -> str:
+    def _signal(self, i: int, sig: signal.Signals, verb: str) -> str:
         with self.lock:
             c = self._vehicle(i)
             if c.popen.poll() is not None:
                 return f"vehicle {i} is not running"
-            c.popen.send_signal(signal.SIGSTOP)
-            c.stopped = True
-        log.warning("fault: stopped vehicle %d (SIGSTOP)", i)
-        return f"stopped vehicle {i} (SIGSTOP)"
+            c.popen.send_signal(sig)
+            c.stopped = sig == signal.SIGSTOP
+        log.warning("fault: %s vehicle %d (%s)", verb, i, sig.name)
+        return f"{verb} vehicle {i} ({sig.name})"
+
+    def stop(self, i: int) -> str:
+        return self._signal(i, signal.SIGSTOP, "stopped")
 
     def cont(self, i: int) -> str:
-        with self.lock:
-            c = self._vehicle(i)
-            if c.popen.poll() is not None:
-                return f"vehicle {i} is not running"
-            c.popen.send_signal(signal.SIGCONT)
-            c.stopped = False
-        log.warning("fault: continued vehicle %d (SIGCONT)", i)
-        return f"continued vehicle {i} (SIGCONT)"
+        return self._signal(i, signal.SIGCONT, "continued")
 
     def status(self) -> dict:
         with self.lock:

@@ -12,6 +12,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 from rerun.chunk import RrdReader
 
 from supervisor import inprocess
@@ -62,14 +63,15 @@ def _summary(out) -> dict:
 def test_kill_9_and_restart(tmp_path, supervisors):
     out = tmp_path / "kill"
     p = supervisors.start(out, "--scenario", "smoke")
-    _wait_step(out, 60)
+    _wait_step(out, 40)
     pid = supervisors.children(out)["vehicle-2"]
     os.kill(pid, signal.SIGKILL)                      # a crash, from outside the supervisor
-    killed_at = _wait_step(out, 80)
-    _wait_step(out, 110)
+    killed_at = _wait_step(out, 50)
+    _wait_step(out, 70)
     restarted = _cli("restart", "2", "--run", _run_id(out))
     assert "restarted vehicle 2" in restarted.stdout
     restart_step = _wait_step(out, 0)
+    assert restart_step < 150, "the machine is too slow for this test's timing"
     status, err = _finish(p)
     assert status == 1, err[-2000:]                   # the crash is reported ...
     assert "vehicle-2 exited with status -9" in err
@@ -158,7 +160,9 @@ def _fuzz(endpoint: str, run: str, ids) -> int:
             for ident in (ids if stream.per_id else [None]):
                 key = b.keys.key(stream, ident)
                 for payload in _garbage(stream, ident):
-                    b.session.put(key, payload)
+                    # BLOCK: with the default DROP a loaded machine may lose some of them.
+                    b.session.put(key, payload,
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
                     sent += 1
     return sent
 
