@@ -33,6 +33,7 @@ class StepRecord:
     errors: dict[int, float]
     deliveries: list
     in_flight: int
+    dropped: int
 
 
 def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
@@ -70,7 +71,8 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
         if on_step is not None:
             for i, p in plant.plants.items():
                 truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy())
-            on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight))
+            on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight,
+                               channel.totals()["dropped"]))
     summary.channel = channel.totals()
     return summary.build(time.perf_counter() - start)
 

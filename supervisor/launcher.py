@@ -149,7 +149,8 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
                                        out.disturbance)
         if recorder is not None:
             recorder.add_plant(rec.k, rec.eta0, rec.truth, rec.errors)
-            recorder.add_channel(rec.k, [d.delay for d in rec.deliveries], 0, rec.in_flight)
+            recorder.add_channel(rec.k, [d.delay for d in rec.deliveries], rec.dropped,
+                                 rec.in_flight)
         progress.show(rec.k + 1, broadcasts, rec.in_flight)
 
     try:
