@@ -25,7 +25,7 @@ def run(args, scenario: Scenario, log) -> int:
             def ready(k=k) -> bool:
                 return mailbox.has(topics.CLOCK, None, k) or bool(stop)
             if not mailbox.wait(ready, timeout):
-                if not live.alive("ocean", 0):
+                if live.gone([("ocean", 0)]):
                     log.error("no clock for step %d and the ocean is gone", k)
                     return 1
                 continue

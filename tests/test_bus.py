@@ -130,3 +130,27 @@ def test_nothing_listens_beyond_loopback(router):
     assert all(ip == "127.0.0.1" for _, ip, _, _ in listening), listening
     # No scouting: no UDP socket at all (multicast scouting would bind 0.0.0.0:7446).
     assert [s for s in socks if s[0].startswith("udp")] == []
+
+
+def test_liveness_counts_a_replayed_token_once_and_waits_for_a_reset_session():
+    from uuvsim import node
+
+    live = node.Liveness(bus.Mailbox())
+    live.on_change("ocean", 0, "a", True)
+    live.on_change("ocean", 0, "a", True)  # a session reset replays the token
+    live.on_change("ocean", 0, "a", False)
+    assert not live.alive("ocean", 0)
+    assert live.recently_died("ocean", 0)
+    # The token leaves and comes back (our own session was reset): not gone.
+    threading.Timer(0.1, live.on_change, ("ocean", 0, "a", True)).start()
+    assert live.gone([("ocean", 0)], grace_s=2.0) == []
+    # A new incarnation replaces an old one without a gap.
+    live.on_change("channel", 0, "b", True)
+    live.on_change("channel", 0, "c", True)
+    live.on_change("channel", 0, "b", False)
+    assert live.alive("channel", 0)
+    # One that never comes back is gone once the grace has passed.
+    live.on_change("ocean", 0, "a", False)
+    started = time.monotonic()
+    assert live.gone([("ocean", 0), ("channel", 0)], grace_s=0.2) == [("ocean", 0)]
+    assert time.monotonic() - started >= 0.2

@@ -101,7 +101,8 @@ def test_stop_is_caught_by_the_deadline_and_cont_rejoins(tmp_path, supervisors):
     _wait_step(out, 60)
     run = _run_id(out)
     assert "stopped vehicle 2" in _cli("stop", "2", "--run", run).stdout
-    time.sleep(3.0)
+    time.sleep(1.5)  # five deadlines; longer, and its Zenoh session may be reset too
+    assert _wait_step(out, 0) < 150, "the machine is too slow for this test's timing"
     assert "continued vehicle 2" in _cli("cont", "2", "--run", run).stdout
     status, err = _finish(p)
     assert status == 0, err[-2000:]

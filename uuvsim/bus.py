@@ -93,10 +93,10 @@ class Bus:
         self.close()
 
     def close(self) -> None:
-        # zenoh-python has no flush: give the last puts time to leave before the session goes
-        # (a process's final messages, e.g. the ocean's last step, were otherwise lost).
-        if self._publishers:
-            time.sleep(FLUSH_S)
+        # zenoh-python has no flush: give the last puts (by a publisher or by session.put)
+        # time to leave before the session goes; a process's final messages, e.g. the ocean's
+        # last step, were otherwise lost.
+        time.sleep(FLUSH_S)
         self._keep.clear()
         self._publishers.clear()
         self.session.close()
@@ -162,15 +162,15 @@ class Bus:
         key = self.keys.alive(self.role, self.ident, incarnation)
         self._keep.append(self.session.liveliness().declare_token(key))
 
-    def watch_alive(self, on_change: Callable[[str, int, bool], None]) -> None:
-        """Calls ``on_change(role, id, alive)`` for every incarnation that appears or leaves."""
+    def watch_alive(self, on_change: Callable[[str, int, str, bool], None]) -> None:
+        """Calls ``on_change(role, id, incarnation, alive)`` for every token that comes or goes."""
         prefix = self.keys.alive("", "", "").rstrip("/")
 
         def on_sample(sample: zenoh.Sample) -> None:
             parts = str(sample.key_expr)[len(prefix):].strip("/").split("/")
             if len(parts) != 3 or not parts[1].lstrip("-").isdigit():
                 return
-            on_change(parts[0], int(parts[1]), sample.kind == zenoh.SampleKind.PUT)
+            on_change(parts[0], int(parts[1]), parts[2], sample.kind == zenoh.SampleKind.PUT)
 
         self._keep.append(self.session.liveliness().declare_subscriber(
             self.keys.alive(), on_sample, history=True))

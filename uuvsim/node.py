@@ -107,23 +107,35 @@ class Stopper:
 #: How long a producer that just died is still waited for (s): its last messages and the news
 #: of its death travel on different Zenoh threads, and the death may be seen first.
 DEATH_GRACE_S = 0.25
+#: How long a process that has lost sight of the ocean or the channel waits for them to come
+#: back (s) before it ends: its own Zenoh session may just have been reset (a process that was
+#: stopped loses its session; on SIGCONT every token is first seen to leave, then to return).
+RECONNECT_GRACE_S = 5.0
 
 
 class Liveness:
-    """Which processes of the run are alive now, from their liveliness tokens."""
+    """Which processes of the run are alive now, from their liveliness tokens.
+
+    A process is alive while at least one of its incarnations' tokens is: the tokens are kept
+    as sets, so that a token seen twice (a session reset replays them) is counted once.
+    """
 
     def __init__(self, mailbox: bus.Mailbox, on_death=None):
         self.mailbox = mailbox
         self.on_death = on_death
-        self._count: dict[tuple[str, int], int] = {}
+        self._tokens: dict[tuple[str, int], set[str]] = {}
         self._died_at: dict[tuple[str, int], float] = {}
 
-    def on_change(self, role: str, ident: int, alive: bool) -> None:
+    def on_change(self, role: str, ident: int, incarnation: str, alive: bool) -> None:
         with self.mailbox.cond:
             key = (role, ident)
-            before = self._count.get(key, 0)
-            self._count[key] = max(0, before + (1 if alive else -1))
-            if before > 0 and self._count[key] == 0:
+            tokens = self._tokens.setdefault(key, set())
+            before = bool(tokens)
+            if alive:
+                tokens.add(incarnation)
+            else:
+                tokens.discard(incarnation)
+            if before and not tokens:
                 self._died_at[key] = time.monotonic()
                 if self.on_death is not None:
                     self.on_death(role, ident)
@@ -134,7 +146,7 @@ class Liveness:
         return died is not None and time.monotonic() - died < DEATH_GRACE_S
 
     def alive(self, role: str, ident: int) -> bool:
-        return self._count.get((role, ident), 0) > 0
+        return bool(self._tokens.get((role, ident)))
 
     def expected(self, role: str, ident: int) -> bool:
         """Alive, or died less than DEATH_GRACE_S ago: a producer to wait for."""
@@ -143,6 +155,12 @@ class Liveness:
     def wait_for(self, members: list[tuple[str, int]], timeout_s: float) -> bool:
         """Waits until every (role, id) in ``members`` is alive; True if they all are."""
         return self.mailbox.wait(lambda: all(self.alive(r, i) for r, i in members), timeout_s)
+
+    def gone(self, members: list[tuple[str, int]],
+             grace_s: float = RECONNECT_GRACE_S) -> list[tuple[str, int]]:
+        """The members that are not alive and do not come back within ``grace_s``."""
+        self.wait_for(members, grace_s)
+        return [m for m in members if not self.alive(*m)]
 
 
 class Membership:

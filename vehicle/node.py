@@ -60,8 +60,10 @@ def run(args, scenario: Scenario, log) -> int:
                 mailbox.discard_before(k)
                 continue
             if not got and not (args.realtime and mailbox.has(topics.STATE, i, k)):
-                if not live.alive("ocean", 0) or not live.alive("channel", 0):
-                    log.error("step %d: the ocean or the channel is gone", k)
+                gone = live.gone([("ocean", 0), ("channel", 0)])
+                if gone:
+                    log.error("step %d: the %s left the run", k,
+                              " and the ".join(role for role, _ in gone))
                     return 1
                 continue
             timeout = args.deadline
