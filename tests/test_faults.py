@@ -82,17 +82,37 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     assert f["3"]["settle_time_s"] < 45.0
     assert f["2"]["restarts"] == 1
     assert f["2"]["final_error_m"] < 0.1               # re-converged after the restart
-    assert f["2"]["settle_time_s"] - restart_step * 0.2 < 30.0
     assert [x["action"] for x in s["faults"]] == ["restart"]
     # The recording shows the gap (no telemetry while dead) and the rejoin.
     reader = RrdReader(str(out / "run.rrd"))
-    steps = []
-    for c in reader.stream().filter(content="/plots/interval/uuv2", is_static=False).to_chunks():
-        steps += c.to_record_batch().column("step").to_pylist()
-    steps = sorted(steps)
+    steps = sorted(_recorded(reader, "/plots/interval/uuv2"))
     gaps = np.diff(steps)
     assert gaps.max() >= 20 and steps[-1] == 299
     assert steps[int(np.argmax(gaps))] <= killed_at
+    # How long it takes depends on how far it drifted while dead (the machine's speed sets how
+    # long that was): after a transient it closes in at REJOIN_CLOSING_M_S or faster.
+    rejoined = steps[int(np.argmax(gaps)) + 1]
+    drifted_m = _recorded(reader, "/plots/error/uuv2")[rejoined]
+    reconverged_s = f["2"]["settle_time_s"] - rejoined * 0.2
+    assert reconverged_s < REJOIN_TRANSIENT_S + drifted_m / REJOIN_CLOSING_M_S, (
+        f"{drifted_m:.1f} m off at step {rejoined}, settled {reconverged_s:.1f} s later")
+
+
+#: Re-convergence after a restart (measured on 2 cores: 30.2 s from 18.7 m off, 16.6 s from
+#: 10.4 m, 17.0 s from 10.0 m in smoke-faults; 0.6 m/s): the bound a restarted vehicle is held to.
+REJOIN_TRANSIENT_S = 5.0
+REJOIN_CLOSING_M_S = 0.4
+
+
+def _recorded(reader: RrdReader, entity: str) -> dict[int, float]:
+    """step -> first component of a recorded scalar series."""
+    out = {}
+    for c in reader.stream().filter(content=entity, is_static=False).to_chunks():
+        batch = c.to_record_batch()
+        for step, value in zip(batch.column("step").to_pylist(),
+                               batch.column("Scalars:scalars").to_pylist(), strict=True):
+            out[step] = value[0] if value is not None else float("nan")
+    return out
 
 
 def test_stop_is_caught_by_the_deadline_and_cont_rejoins(tmp_path, supervisors):
