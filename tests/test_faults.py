@@ -67,15 +67,14 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     pid = supervisors.children(out)["vehicle-2"]
     os.kill(pid, signal.SIGKILL)                      # a crash, from outside the supervisor
     killed_at = _wait_step(out, 50)
-    _wait_step(out, 70)
+    _wait_step(out, killed_at + 20)                   # dead for 20 steps at least
     restarted = _cli("restart", "2", "--run", _run_id(out))
     assert "restarted vehicle 2" in restarted.stdout
-    restart_step = _wait_step(out, 0)
-    assert restart_step < 150, "the machine is too slow for this test's timing"
     status, err = _finish(p)
     assert status == 1, err[-2000:]                   # the crash is reported ...
     assert "vehicle-2 exited with status -9" in err
     s = _summary(out)                                 # ... and the run went on to the end
+    assert s["faults"][0]["step"] < 150, "the machine is too slow for this test's timing"
     assert s["steps"] == 300
     f = s["followers"]
     assert f["1"]["max_error_after_30s_m"] < 0.07     # the others held formation
