@@ -21,6 +21,12 @@ from uuvsim import bus, codec, scenario, topics
 
 TIMEOUT_S = 240
 
+#: Re-convergence after a restart (measured on 2 cores: 29.8 s from 21.9 m off, 20.8 s from
+#: 14.3 m, 16.6 s from 10.4 m, 17.0 s from 10.0 m in smoke-faults; 0.6-0.7 m/s): the bound a
+#: restarted vehicle is held to.
+REJOIN_TRANSIENT_S = 5.0
+REJOIN_CLOSING_M_S = 0.4
+
 
 def _run_id(out) -> str:
     return json.loads((out / "processes.json").read_text())["run"]
@@ -60,9 +66,21 @@ def _summary(out) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def _longer_smoke(tmp_path, duration_s: float) -> str:
+    """The smoke scenario run for longer: without a dead vehicle the others race ahead (a
+    hundred steps during one CLI call, seen here), and the restarted one needs time to catch up."""
+    text = scenario.resolve("smoke").read_text()
+    assert "duration_s = 60.0" in text, "the smoke scenario changed: update this edit"
+    path = tmp_path / "smoke-long.toml"
+    path.write_text(text.replace("duration_s = 60.0", f"duration_s = {duration_s}", 1))
+    return str(path)
+
+
 def test_kill_9_and_restart(tmp_path, supervisors):
     out = tmp_path / "kill"
-    p = supervisors.start(out, "--scenario", "smoke")
+    path = _longer_smoke(tmp_path, 100.0)
+    long = scenario.load(path)
+    p = supervisors.start(out, "--scenario", path)
     _wait_step(out, 40)
     pid = supervisors.children(out)["vehicle-2"]
     os.kill(pid, signal.SIGKILL)                      # a crash, from outside the supervisor
@@ -74,8 +92,8 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     assert status == 1, err[-2000:]                   # the crash is reported ...
     assert "vehicle-2 exited with status -9" in err
     s = _summary(out)                                 # ... and the run went on to the end
-    assert s["faults"][0]["step"] < 150, "the machine is too slow for this test's timing"
-    assert s["steps"] == 300
+    assert s["faults"][0]["step"] < 250, "the run raced ahead: too few steps left to rejoin"
+    assert s["steps"] == long.steps
     f = s["followers"]
     assert f["1"]["max_error_after_30s_m"] < 0.07     # the others held formation
     assert f["3"]["settle_time_s"] < 45.0
@@ -86,21 +104,15 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     reader = RrdReader(str(out / "run.rrd"))
     steps = sorted(_recorded(reader, "/plots/interval/uuv2"))
     gaps = np.diff(steps)
-    assert gaps.max() >= 20 and steps[-1] == 299
+    assert gaps.max() >= 20 and steps[-1] == long.steps - 1
     assert steps[int(np.argmax(gaps))] <= killed_at
     # How long it takes depends on how far it drifted while dead (the machine's speed sets how
     # long that was): after a transient it closes in at REJOIN_CLOSING_M_S or faster.
     rejoined = steps[int(np.argmax(gaps)) + 1]
     drifted_m = _recorded(reader, "/plots/error/uuv2")[rejoined]
-    reconverged_s = f["2"]["settle_time_s"] - rejoined * 0.2
+    reconverged_s = f["2"]["settle_time_s"] - rejoined * s["dt_s"]
     assert reconverged_s < REJOIN_TRANSIENT_S + drifted_m / REJOIN_CLOSING_M_S, (
         f"{drifted_m:.1f} m off at step {rejoined}, settled {reconverged_s:.1f} s later")
-
-
-#: Re-convergence after a restart (measured on 2 cores: 30.2 s from 18.7 m off, 16.6 s from
-#: 10.4 m, 17.0 s from 10.0 m in smoke-faults; 0.6 m/s): the bound a restarted vehicle is held to.
-REJOIN_TRANSIENT_S = 5.0
-REJOIN_CLOSING_M_S = 0.4
 
 
 def _recorded(reader: RrdReader, entity: str) -> dict[int, float]:
@@ -120,12 +132,14 @@ def test_stop_is_caught_by_the_deadline_and_cont_rejoins(tmp_path, supervisors):
     _wait_step(out, 60)
     run = _run_id(out)
     assert "stopped vehicle 2" in _cli("stop", "2", "--run", run).stdout
-    time.sleep(1.5)  # five deadlines; longer, and its Zenoh session may be reset too
-    assert _wait_step(out, 0) < 150, "the machine is too slow for this test's timing"
+    # Three deadlines at least. No status call in between: once its Zenoh session is reset
+    # the others stop waiting for it and race ahead (100 steps in one CLI call, seen here).
+    time.sleep(1.0)
     assert "continued vehicle 2" in _cli("cont", "2", "--run", run).stdout
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
+    assert s["faults"][1]["step"] < 200, "the run raced ahead: too few steps left to rejoin"
     f = s["followers"]["2"]
     assert f["deadline_misses"] >= 1
     assert f["final_error_m"] < 0.1
