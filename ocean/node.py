@@ -11,7 +11,9 @@ the step in which it arrived.
 
 A (re)started vehicle asks the ``join`` queryable; the ocean answers with the step it joins at
 (a few steps ahead, so that the channel hears of it in time), and tells the channel on
-``control``.
+``control``. Before a restart the supervisor asks the ``hold`` queryable: in lockstep the ocean
+then holds the clock until that vehicle has joined (at most START_TIMEOUT_S), so that where it
+rejoins does not depend on how long its process takes to start. In real time nothing is held.
 """
 
 from __future__ import annotations
@@ -38,11 +40,22 @@ def run(args, scenario: Scenario, log) -> int:
     members = node.Membership(live, ids, args.start_step)
     stop = node.Stopper(args.supervisor_pid)
     current = {"step": args.start_step}
+    holds: set[int] = set()  # vehicles being restarted, that the clock waits for
     with node.connect(args, ROLE, 0, log) as b:
+
+        def on_hold(parameters: str) -> bytes:
+            i = node.query_id(parameters, ids)
+            if args.realtime is None:
+                with mailbox.cond:
+                    holds.add(i)
+                log.info("holding the clock at step %d for vehicle %d", current["step"], i)
+            return json.dumps({"step": current["step"]}).encode()
 
         def on_join(parameters: str) -> bytes:
             i = node.query_id(parameters, ids)
             step = current["step"] + JOIN_MARGIN
+            with mailbox.cond:
+                holds.discard(i)
             members.join(i, step)
             b.publish(topics.CONTROL, None, current["step"],
                       codec.Control(action="join", target=i, value=step, text=""))
@@ -53,6 +66,7 @@ def run(args, scenario: Scenario, log) -> int:
                                                               m.body.tau))
         b.watch_alive(live.on_change)
         b.queryable(topics.JOIN_QUERY, on_join)
+        b.queryable(topics.HOLD_QUERY, on_hold)
         b.declare_alive()
         if not live.wait_for(node.fleet(scenario), node.START_TIMEOUT_S):
             log.error("the fleet did not come up within %.0f s", node.START_TIMEOUT_S)
@@ -65,6 +79,12 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("stopped at step %d", k)
                 return 0
             current["step"] = k
+            if holds and not mailbox.wait(lambda: not holds or bool(stop),
+                                          node.START_TIMEOUT_S):
+                log.warning("step %d: vehicle %s did not join within %.0f s: going on", k,
+                            sorted(holds), node.START_TIMEOUT_S)
+                with mailbox.cond:
+                    holds.clear()
             b.publish(topics.CLOCK, None, k, codec.Clock(t_s=k * scenario.dt_s))
             node.report_health(b, k)
             states = {i: plant.measurement(i) for i in ids}

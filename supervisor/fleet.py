@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +73,9 @@ class Fleet:
         self.progress_step = 0
         #: Every fault carried out: (step, action, target, source).
         self.done: list[tuple[int, str, int, str]] = []
+        #: Called with a vehicle id before it is restarted (the launcher asks the ocean to hold
+        #: the clock until it has joined); None: nothing to tell.
+        self.before_restart: Callable[[int], None] | None = None
 
     # --- starting ----------------------------------------------------------------------------
 
@@ -147,6 +151,8 @@ class Fleet:
             c = self._vehicle(i)
             if c.popen.poll() is None:
                 self.kill(i)
+            if self.before_restart is not None:
+                self.before_restart(i)
             new = self.spawn("vehicle", i, join=True)
         log.warning("fault: restarted vehicle %d (pid %d)", i, new.popen.pid)
         return f"restarted vehicle {i} (pid {new.popen.pid})"

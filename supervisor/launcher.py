@@ -195,6 +195,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             b.subscribe(topics.CHANNEL, collector.on_channel)
             b.subscribe(topics.HEALTH, collector.on_health)
             b.queryable(topics.SUPERVISOR_QUERY, fleet.answer)
+            fleet.before_restart = lambda i: _hold_clock(b, i)
             b.declare_alive()
             fleet.start_all()
             registration = register(run_id, endpoint, out_dir)
@@ -253,6 +254,12 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
         status = 1
     result = collector.builder.build(time.perf_counter() - start)
     return result, status
+
+
+def _hold_clock(b: bus.Bus, i: int) -> None:
+    """Asks the ocean to hold the clock until vehicle i has (re)joined (topics.HOLD_QUERY)."""
+    if b.ask(topics.HOLD_QUERY, f"id={i}", timeout_s=2.0) is None:
+        log.warning("the ocean did not answer the hold request for vehicle %d", i)
 
 
 def default_out_dir(scenario: Scenario) -> Path:

@@ -15,6 +15,7 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
+from ocean import node as ocean_node
 from supervisor import inprocess
 from tests.conftest import pid_alive
 from uuvsim import bus, codec, scenario, topics
@@ -261,3 +262,8 @@ def test_scheduled_faults_run_end_to_end(tmp_path):
     assert s["followers"]["3"]["final_error_m"] < 0.1
     sc = scenario.load("smoke-faults")
     assert s["steps"] == sc.steps
+    # The ocean held the clock while vehicle 2's process started: it rejoins a fixed number of
+    # steps after the restart, however long the start took (14-180 steps without the hold).
+    steps = sorted(_recorded(RrdReader(str(out / "run.rrd")), "/plots/interval/uuv2"))
+    rejoined = steps[int(np.argmax(np.diff(steps))) + 1]
+    assert rejoined - s["faults"][2]["step"] <= ocean_node.JOIN_MARGIN + 3

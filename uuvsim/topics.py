@@ -42,9 +42,11 @@ STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, HEALTH, 
 _BY_NAME = {s.name: s for s in STREAMS}
 #: Liveliness tokens: ``uuvf/<run>/alive/<role>/<id>/<incarnation>``.
 ALIVE = "alive"
-#: Queryables: the supervisor answers fault commands; the ocean and channel agree join steps.
+#: Queryables: the supervisor answers fault commands; the ocean and channel agree join steps;
+#: the supervisor asks the ocean to hold the clock for a vehicle it is about to restart.
 SUPERVISOR_QUERY = "supervisor"
 JOIN_QUERY = "join"
+HOLD_QUERY = "hold"
 
 
 def check_run_id(run: str) -> str:
