@@ -42,19 +42,22 @@ def _cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 
 def _wait_step(out, step: int, timeout_s: float = 120.0) -> int:
-    """Polls ``supervisor status`` until the run has passed ``step``."""
+    """Polls the supervisor's status until the run has passed ``step``.
+
+    It asks over the bus, as ``supervisor status`` does, but without starting a process per
+    poll: while a vehicle is dead the others race ahead, a hundred steps in one CLI call.
+    """
     deadline = time.monotonic() + timeout_s
-    run = None
-    while time.monotonic() < deadline:
-        if run is None and (out / "processes.json").exists():
-            run = _run_id(out)
-        if run is not None:
-            done = _cli("status", "--run", run, check=False)
-            if done.returncode == 0:
-                now = int(done.stdout.split("step ")[1].split("/")[0])
-                if now >= step:
-                    return now
-        time.sleep(0.3)
+    while not (out / "processes.json").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    info = json.loads((out / "processes.json").read_text())
+    with bus.Bus(info["endpoint"], info["run"], "supervisor", 1) as b:
+        while time.monotonic() < deadline:
+            reply = b.ask(topics.SUPERVISOR_QUERY, "action=status", timeout_s=2.0)
+            now = json.loads(reply)["step"] if reply is not None else -1
+            if now >= step:
+                return now
+            time.sleep(0.05)
     raise TimeoutError(f"the run did not reach step {step}")
 
 
@@ -89,6 +92,8 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     _wait_step(out, killed_at + 20)                   # dead for 20 steps at least
     restarted = _cli("restart", "2", "--run", _run_id(out))
     assert "restarted vehicle 2" in restarted.stdout
+    shown = _cli("status", "--run", _run_id(out)).stdout       # the command users type
+    assert f"/{long.steps}" in shown and "vehicle-2" in shown
     status, err = _finish(p)
     assert status == 1, err[-2000:]                   # the crash is reported ...
     assert "vehicle-2 exited with status -9" in err
