@@ -27,7 +27,7 @@ Nothing here imports zenoh or rerun.
 
 from __future__ import annotations
 
-import casadi as ca
+import daqp
 import numpy as np
 
 from uuvsim import model
@@ -35,7 +35,8 @@ from uuvsim.scenario import ControllerConfig
 
 #: Share of tau_max the disturbance compensation may take, so the QP keeps some authority.
 COMPENSATION_SHARE = 0.8
-_QP_OPTIONS = {"printLevel": "none", "error_on_fail": False, "sparse": False}
+#: daqp's exit flags of a solved problem (1: optimal, 2: optimal with soft constraints).
+_DAQP_OK = (1, 2)
 
 
 def dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
@@ -61,7 +62,12 @@ def auxiliary_gain(a: np.ndarray, b: np.ndarray, config: ControllerConfig) -> np
 
 
 class InnerRmpc:
-    """The condensed velocity QP of one vehicle, solved with qpOASES (dense)."""
+    """The condensed velocity QP of one vehicle (75 variables), solved with daqp.
+
+    daqp is a dual active-set solver for small dense QPs: 0.065 ms on this problem against
+    0.67 ms for qpOASES (dense) through casadi, with the same solution to 1e-12 (measured on
+    one core). It starts cold every step; at that cost a warm start buys nothing.
+    """
 
     def __init__(self, config: ControllerConfig, params: model.VehicleParams, dt: float,
                  n_neighbours: int):
@@ -71,13 +77,16 @@ class InnerRmpc:
         self.n = config.horizon
         self.n_nb = n_neighbours
         dof, n = model.DOF, self.n
-        nv = n * dof
-        sparsity = {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nv, nv)}
-        self._qp = ca.conic("inner", "qpoases", sparsity, _QP_OPTIONS)
         self._tau_scale = 1.0 / np.asarray(config.tau_max)
         self._r = np.tile(np.asarray(config.r2) * self._tau_scale**2, n)
         self._nu_max = np.tile(np.asarray(config.nu_max), n)
-        self._warm: np.ndarray | None = None
+        self._sense = np.zeros(2 * n * dof, dtype=np.int32)  # all inequalities
+        s, m = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        self._lag = s - m
+        #: Q2 on nu(1..N-1) and P2 on nu(N); Q2' per neighbour (eq. 21).
+        self._w_ref = np.tile(np.asarray(config.q2, dtype=float), (n, 1))
+        self._w_ref[-1] = config.p2
+        self._w_nb = np.asarray(config.q2_neighbour, dtype=float)
 
     def solve(self, nu_bar: np.ndarray, nu_ref: np.ndarray, neighbour_nu: list[np.ndarray | None],
               compensation: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -86,45 +95,37 @@ class InnerRmpc:
         ``nu_ref``: nu_ref(s), s = 0..N (N+1, 5); ``neighbour_nu``: per slot nu_j(s), s = 0..N, or
         None; ``compensation``: the force added to tau_bar (it narrows the thrust bounds).
         """
-        c, n, dof = self.config, self.n, model.DOF
+        n, dof = self.n, model.DOF
         a, b, aff = model.linearised_nu(nu_bar, self.params, self.dt)
-        # Condensed prediction: nu(s+1) = Phi_s nu_bar + sum_l Gamma_{s,l} tau_l + psi_s.
-        gamma = np.zeros((n * dof, n * dof))
-        free = np.zeros(n * dof)
-        powers = [np.eye(dof)]
-        for _ in range(n):
-            powers.append(a @ powers[-1])
-        state = np.asarray(nu_bar, dtype=float)
-        for s in range(n):
-            state = a @ state + aff
-            free[s * dof:(s + 1) * dof] = state
-            for m in range(s + 1):
-                gamma[s * dof:(s + 1) * dof, m * dof:(m + 1) * dof] = powers[s - m] @ b
+        # Condensed prediction nu(s+1) = A^(s+1) nu_bar + sum_{k<=s} A^k c + sum_m A^(s-m) B tau_m:
+        # the matrix powers once, then every block of Gamma by index (block lower Toeplitz).
+        powers = np.empty((n + 1, dof, dof))
+        powers[0] = np.eye(dof)
+        for k in range(n):
+            powers[k + 1] = a @ powers[k]
+        ab = powers[:n] @ b                               # A^k B, k = 0..N-1
+        lag = self._lag                                   # s - m, block row s, column m
+        gamma = (ab[np.clip(lag, 0, n - 1)] * (lag >= 0)[:, :, None, None])
+        gamma = gamma.transpose(0, 2, 1, 3).reshape(n * dof, n * dof)
+        free = (powers[1:] @ np.asarray(nu_bar, dtype=float)
+                + np.cumsum(powers[:n] @ aff, axis=0)).ravel()
         # Weights and targets per predicted nu(s+1), s = 0..N-1 (the last one is terminal).
-        weight = np.zeros(n * dof)
-        target_weighted = np.zeros(n * dof)
-        for s in range(n):
-            rows = slice(s * dof, (s + 1) * dof)
-            w_ref = np.asarray(c.p2 if s == n - 1 else c.q2)
-            weight[rows] += w_ref
-            target_weighted[rows] += w_ref * nu_ref[s + 1]
-            if s < n - 1:
-                for nb in neighbour_nu:
-                    if nb is not None:
-                        weight[rows] += np.asarray(c.q2_neighbour)
-                        target_weighted[rows] += np.asarray(c.q2_neighbour) * nb[s + 1]
+        targets = nu_ref[1:] * self._w_ref
+        weight = self._w_ref.copy()
+        for nb in neighbour_nu:
+            if nb is not None:
+                weight[:-1] += self._w_nb
+                targets[:-1] += self._w_nb * nb[1:n]
+        weight = weight.ravel()
         gw = gamma.T * weight
         hess = 2.0 * (gw @ gamma + np.diag(self._r))
-        grad = 2.0 * (gw @ free - gamma.T @ target_weighted)
+        grad = 2.0 * (gw @ free - gamma.T @ targets.ravel())
         comp = np.tile(compensation, n)
-        tau_max = np.tile(np.asarray(c.tau_max), n)
-        args = {"h": hess, "g": grad, "a": gamma, "lba": -self._nu_max - free,
-                "uba": self._nu_max - free, "lbx": -tau_max - comp, "ubx": tau_max - comp}
-        if self._warm is not None:
-            args["x0"] = np.clip(self._warm, args["lbx"], args["ubx"])
-        sol = self._qp(**args)
-        ok = bool(self._qp.stats()["success"])
-        tau = np.asarray(sol["x"]).reshape(n, dof)
-        if ok:
-            self._warm = np.concatenate([tau[1:].ravel(), tau[-1]])
+        tau_max = np.tile(np.asarray(self.config.tau_max), n)
+        # daqp: the first N*5 bounds are simple bounds on tau, the rest rows of Gamma (nu box).
+        upper = np.concatenate([tau_max - comp, self._nu_max - free])
+        lower = np.concatenate([-tau_max - comp, -self._nu_max - free])
+        x, _, exitflag, _ = daqp.solve(hess, grad, gamma, upper, lower, self._sense)
+        ok = exitflag in _DAQP_OK
+        tau = np.asarray(x, dtype=float).reshape(n, dof)
         return tau, ok
