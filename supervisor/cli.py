@@ -2,7 +2,8 @@
 
 ``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I`` and ``status`` talk to
 a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine;
-``reproduce`` runs the benchmarks (supervisor.reproduce).
+``reproduce`` runs the paper reproductions (supervisor.reproduce); ``bench`` times a scenario
+in-process and through the processes (supervisor.bench).
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="the processes of a running fleet")
     st.add_argument("--run", help="run id (default: the only run going)")
     sub.add_parser("reproduce", help="paper reproductions and benchmarks (long; see --help)",
+                   add_help=False)
+    sub.add_parser("bench", help="speed: in-process against processes (see --help)",
                    add_help=False)
     return p
 
@@ -137,6 +140,11 @@ def main(argv=None) -> None:
         from supervisor import reproduce
 
         reproduce.main(argv[1:])
+        return
+    if argv[:1] == ["bench"]:
+        from supervisor import bench
+
+        bench.main(argv[1:])
         return
     p = build_parser()
     args = p.parse_args(argv)

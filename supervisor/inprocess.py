@@ -64,7 +64,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             commands[i] = out.tau
             if out.packet is not None:
                 channel.submit(k, out.packet)
-            summary.add_telemetry(i, out.triggered, out.fallback)
+            summary.add_telemetry(i, out.triggered, out.fallback, out.solve_ms)
         measured = {i: plant.measurement(i) for i in scenario.follower_ids}
         errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0)
         plant.step(k, commands)
@@ -74,6 +74,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight,
                                channel.totals()["dropped"]))
     summary.channel = channel.totals()
+    summary.cpu_s = {"in-process": time.process_time()}
     return summary.build(time.perf_counter() - start)
 
 

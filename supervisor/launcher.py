@@ -45,6 +45,7 @@ class Collector:
     channel_dropped: int = 0
     in_flight: int = 0
     rejected_by: dict[str, int] = field(default_factory=dict)
+    cpu_by: dict[str, float] = field(default_factory=dict)
     own_rejected: int = 0
 
     def __post_init__(self):
@@ -59,7 +60,7 @@ class Collector:
         t = m.body
         with self.lock:
             if i in self.builder.broadcasts:
-                self.builder.add_telemetry(i, t.triggered, t.fallback)
+                self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms))
             if self.recorder is not None:
                 self.recorder.add_telemetry(m.step, i, t.triggered, t.interval, t.nu_ref,
                                             t.disturbance)
@@ -78,6 +79,8 @@ class Collector:
         with self.lock:
             key = f"{m.role}-{m.id}"
             self.rejected_by[key] = max(self.rejected_by.get(key, 0), m.body.rejected)
+            name = m.role if m.role != "vehicle" else key
+            self.cpu_by[name] = max(self.cpu_by.get(name, 0.0), m.body.cpu_s)
 
     def drain(self) -> None:
         """Adds every plant message that is next in step order."""
@@ -101,6 +104,7 @@ class Collector:
         self.builder.channel = {"sent": self.channel_sent, "delivered": self.delivered,
                                 "dropped": self.channel_dropped}
         self.builder.rejected = sum(self.rejected_by.values()) + self.own_rejected
+        self.builder.cpu_s = {**self.cpu_by, "supervisor": time.process_time()}
 
 
 class Progress:

@@ -43,6 +43,10 @@ class SummaryBuilder:
         self.deadline_misses = {i: 0 for i in self.ids}
         self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
         self.rejected = 0
+        #: CPU seconds used, per process ("ocean", "vehicle-1", ..., "supervisor").
+        self.cpu_s: dict[str, float] = {}
+        self._outer_ms: list[float] = []
+        self._inner_ms: list[float] = []
         #: What was done to the fleet: scheduled faults, outages and fault commands.
         self.faults: list[dict] = [
             {"step": f.step(scenario.dt_s), "t_s": f.at_s, "action": f.action,
@@ -80,9 +84,15 @@ class SummaryBuilder:
         if action == "restart":
             self.restarts[target] += 1
 
-    def add_telemetry(self, i: int, triggered: bool, fallback: bool) -> None:
+    def add_telemetry(self, i: int, triggered: bool, fallback: bool,
+                      solve_ms: tuple[float, float] | None = None) -> None:
+        """One step's telemetry of follower i; ``solve_ms``: (outer, inner) solve times."""
         self.broadcasts[i] += int(triggered)
         self.fallbacks[i] += int(fallback)
+        if solve_ms is not None:
+            if triggered:
+                self._outer_ms.append(float(solve_ms[0]))
+            self._inner_ms.append(float(solve_ms[1]))
 
     def build(self, wall_time_s: float) -> dict:
         sim_time = self.steps * self.scenario.dt_s
@@ -112,8 +122,19 @@ class SummaryBuilder:
             "channel": dict(self.channel),
             "rejected_messages": self.rejected,
             "faults": sorted(self.faults, key=lambda f: f["step"]),
+            "solve_ms": {"outer_per_trigger": _stats(self._outer_ms),
+                         "inner_per_step": _stats(self._inner_ms)},
+            "cpu_s": {k: round(v, 3) for k, v in sorted(self.cpu_s.items())},
             "trajectory_sha256": self._hash.hexdigest(),
         }
+
+
+def _stats(values: list[float]) -> dict | None:
+    """Median, 95th percentile and count of solve times (ms), or None without any."""
+    if not values:
+        return None
+    return {"median": round(float(np.median(values)), 4),
+            "p95": round(float(np.percentile(values, 95)), 4), "n": len(values)}
 
 
 def write(summary: dict, out_dir: Path) -> Path:

@@ -85,7 +85,7 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     path = _longer_smoke(tmp_path, 100.0)
     long = scenario.load(path)
     p = supervisors.start(out, "--scenario", path)
-    _wait_step(out, 40)
+    alive_at = _wait_step(out, 40)                    # vehicle 2 ran at least until here
     pid = supervisors.children(out)["vehicle-2"]
     os.kill(pid, signal.SIGKILL)                      # a crash, from outside the supervisor
     killed_at = _wait_step(out, 50)
@@ -111,7 +111,10 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     steps = sorted(_recorded(reader, "/plots/interval/uuv2"))
     gaps = np.diff(steps)
     assert gaps.max() >= 20 and steps[-1] == long.steps - 1
-    assert steps[int(np.argmax(gaps))] <= killed_at
+    # The gap starts between the kill and the restart. (Not "at most killed_at": that is the
+    # supervisor's step when it saw the kill, and the vehicle's last messages, sent before the
+    # kill, may be stamped a few steps later than what the supervisor had drained by then.)
+    assert alive_at <= steps[int(np.argmax(gaps))] < s["faults"][0]["step"]
     # How long it takes depends on how far it drifted while dead (the machine's speed sets how
     # long that was): after a transient it closes in at REJOIN_CLOSING_M_S or faster.
     rejoined = steps[int(np.argmax(gaps)) + 1]

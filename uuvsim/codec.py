@@ -164,10 +164,12 @@ class ChannelReport:
 
 @dataclass(frozen=True)
 class Health:
-    """any process -> supervisor: how many received messages it has rejected so far."""
+    """any process -> supervisor: how many received messages it has rejected so far, and the
+    CPU time (user + system, s) it has used so far."""
 
     KIND: typing.ClassVar[str] = "health"
     rejected: int
+    cpu_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -231,9 +231,11 @@ def join(b: bus.Bus, ident: int, log: logging.Logger, timeout_s: float = START_T
 
 
 def report_health(b: bus.Bus, step: int, final: bool = False) -> None:
-    """Publishes this process's rejected-message count (every HEALTH_EVERY steps, and last)."""
+    """Publishes this process's rejected-message count and CPU time (every HEALTH_EVERY steps,
+    and last)."""
     if final or step % HEALTH_EVERY == 0:
-        b.publish(topics.HEALTH, None, step, codec.Health(rejected=b.rejected))
+        b.publish(topics.HEALTH, None, step, codec.Health(rejected=b.rejected,
+                                                          cpu_s=time.process_time()))
 
 
 def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:

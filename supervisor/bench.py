@@ -1,0 +1,106 @@
+"""``python -m supervisor bench``: how fast a scenario runs, in-process and through the processes.
+
+Runs ``supervisor up`` twice in this session, back to back and with the recording on (the
+machine's speed drifts, so only numbers from one session compare): ``--in-process``, then the
+processes over Zenoh. It prints one table (wall time, x real time, the processes/in-process
+ratio, CPU seconds per role, outer solve per trigger and inner solve per step, median and p95,
+broadcasts and max error, whether both runs gave the same trajectory) and writes ``bench.json``
+in ``--out``. It is a benchmark command, never a timed test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from uuvsim import node
+
+MODES = ("in-process", "processes")
+
+
+def run_mode(mode: str, scenario: str, out: Path, duration_s: float | None) -> dict:
+    """One ``supervisor up`` run; its summary with the wall time seen from outside."""
+    folder = out / mode
+    cmd = [sys.executable, "-m", "supervisor", "up", "--scenario", scenario, "--out",
+           str(folder)]
+    if duration_s is not None:
+        cmd += ["--duration", str(duration_s)]
+    if mode == "in-process":
+        cmd.append("--in-process")
+    start = time.perf_counter()
+    done = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {done.returncode}:\n"
+                           f"{done.stderr[-2000:]}")
+    summary = json.loads((folder / "summary.json").read_text())
+    return {"mode": mode, "wall_s": wall, "summary": summary}
+
+
+def _roles(cpu: dict[str, float]) -> dict[str, float]:
+    """CPU seconds per role: the vehicles summed, the rest as they are."""
+    out: dict[str, float] = {}
+    for name, seconds in cpu.items():
+        role = "vehicles" if name.startswith("vehicle-") else name
+        out[role] = out.get(role, 0.0) + seconds
+    return out
+
+
+def table(results: dict[str, dict]) -> str:
+    rows = []
+    for mode in MODES:
+        r = results[mode]
+        s = r["summary"]
+        sim_s = s["steps"] * s["dt_s"]
+        solve = s["solve_ms"]
+        outer, inner = solve["outer_per_trigger"] or {}, solve["inner_per_step"] or {}
+        followers = s["followers"].values()
+        broadcasts = [f["broadcasts"] for f in followers]
+        errors = [f["max_error_after_30s_m"] for f in followers
+                  if f["max_error_after_30s_m"] is not None]
+        roles = ", ".join(f"{k} {v:.1f}" for k, v in _roles(s["cpu_s"]).items())
+        rows.append(
+            f"{mode:10}  wall {r['wall_s']:7.1f} s  x{sim_s / r['wall_s']:6.1f} real time  "
+            f"outer/trigger median {outer.get('median', float('nan')):.2f} ms "
+            f"p95 {outer.get('p95', float('nan')):.2f}  inner/step median "
+            f"{inner.get('median', float('nan')):.3f} ms p95 {inner.get('p95', float('nan')):.3f}"
+            f"\n{'':10}  broadcasts {min(broadcasts)}-{max(broadcasts)}  max error after 30 s "
+            f"{max(errors, default=float('nan')):.4f} m  CPU s: {roles}")
+    a, b = results["processes"], results["in-process"]
+    same = a["summary"]["trajectory_sha256"] == b["summary"]["trajectory_sha256"]
+    rows.append(f"processes / in-process wall: {a['wall_s'] / b['wall_s']:.2f}; "
+                f"same trajectory: {same}")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> None:
+    p = node.Parser(prog="python -m supervisor bench", description=__doc__,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="sim2", help="shipped name or TOML path (default sim2)")
+    p.add_argument("--duration", type=float, help="cut the scenario short (s)")
+    p.add_argument("--out", type=Path, help="folder for both runs and bench.json "
+                   "(default runs/bench-<time>)")
+    args = p.parse_args(argv)
+    if args.duration is not None and args.duration <= 0:
+        p.error(f"--duration must be positive, got {args.duration}")
+    out = args.out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
+    if out.exists() and any(out.iterdir()):
+        p.exit(2, f"{p.prog}: error: --out {out}: folder exists and is not empty "
+                  f"(choose another; nothing was overwritten)\n")
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for mode in MODES:
+        print(f"bench: {args.scenario} {mode} ...", file=sys.stderr, flush=True)
+        try:
+            results[mode] = run_mode(mode, args.scenario, out, args.duration)
+        except RuntimeError as err:
+            p.exit(1, f"{p.prog}: error: {err}\n")
+    results["ratio"] = results["processes"]["wall_s"] / results["in-process"]["wall_s"]
+    (out / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(table(results))
+    print(f"written: {out / 'bench.json'}")

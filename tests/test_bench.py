@@ -1,0 +1,35 @@
+"""``supervisor bench`` on a short smoke run: both modes, their numbers, the same trajectory."""
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
+    out = tmp_path / "bench"
+    done = subprocess.run([sys.executable, "-m", "supervisor", "bench", "--scenario", "smoke",
+                           "--duration", "10", "--out", str(out)], capture_output=True,
+                          text=True, stdin=subprocess.DEVNULL, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "same trajectory: True" in done.stdout
+    bench = json.loads((out / "bench.json").read_text())
+    ip, procs = bench["in-process"]["summary"], bench["processes"]["summary"]
+    assert ip["trajectory_sha256"] == procs["trajectory_sha256"]
+    for s in (ip, procs):
+        assert s["solve_ms"]["inner_per_step"]["n"] == s["steps"] * len(s["followers"])
+        assert s["solve_ms"]["outer_per_trigger"]["n"] == sum(
+            f["broadcasts"] for f in s["followers"].values())
+    # Every process reported its CPU time in its last health message.
+    assert set(procs["cpu_s"]) == {"ocean", "leader", "channel", "supervisor",
+                                   *(f"vehicle-{i}" for i in procs["followers"])}
+    assert all(v > 0 for v in procs["cpu_s"].values())
+    assert bench["ratio"] > 0
+
+
+def test_bench_refuses_a_used_folder(tmp_path):
+    (tmp_path / "keep.txt").write_text("data")
+    done = subprocess.run([sys.executable, "-m", "supervisor", "bench", "--out", str(tmp_path)],
+                          capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "not empty" in done.stderr
+    assert (tmp_path / "keep.txt").read_text() == "data"
