@@ -1,4 +1,4 @@
-"""The ``supervisor`` command line (DESIGN.md section 1).
+"""The ``supervisor`` command line (docs/architecture.md section 1).
 
 ``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I`` and ``status`` talk to
 a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine;

@@ -1,4 +1,5 @@
-"""The in-process reference runner (DESIGN.md section 6): the same cores, one process, no Zenoh.
+"""The in-process reference runner (docs/architecture.md section 6): the same cores, one
+process, no Zenoh.
 
 It steps exactly as the lockstep co-simulation does. At step k: the ocean measures every plant;
 the channel delivers the packets due at k; the leader broadcasts its reference; every running

@@ -1,4 +1,4 @@
-"""The run summary (DESIGN.md section 1): one builder shared by both runners.
+"""The run summary (docs/architecture.md section 1): one builder shared by both runners.
 
 The formation error of follower i at step k is ||p_i - p_0 - Delta_i|| (m): true plant position
 against the leader's reference position and the position part of Delta_i (paper eq. 3).

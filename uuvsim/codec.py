@@ -2,9 +2,9 @@
 
 A message is a msgpack map ``{"v": SCHEMA_VERSION, "kind": ..., "role": ..., "id": ...,
 "step": ..., <fields>}``; numeric arrays travel as ``{"shape": [...], "data": <little-endian
-float64 bytes>}`` (DESIGN.md section 5). :func:`decode` checks the version, the kind, every field's
-type, array shapes, finiteness and sizes, and raises :class:`CodecError` for anything else: a
-receiver counts and drops such a message and never crashes on it.
+float64 bytes>}`` (docs/architecture.md section 5). :func:`decode` checks the version, the
+kind, every field's type, array shapes, finiteness and sizes, and raises :class:`CodecError`
+for anything else: a receiver counts and drops such a message and never crashes on it.
 
 Each kind is a frozen dataclass; an array field declares its shape in ``field(metadata=...)``
 (``None`` for a free dimension). Nothing here imports zenoh.

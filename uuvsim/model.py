@@ -111,7 +111,7 @@ def coriolis_damping(nu, params: VehicleParams, xp: ModuleType = math) -> list:
     """(C(nu) + D(nu)) nu in the body frame (N, N m).
 
     C is Fossen's m2c for diagonal M with the roll row and column removed (so nu' C nu = 0);
-    D(nu) = diag(d_lin + d_quad |nu|) (DESIGN.md, "The vehicle model").
+    D(nu) = diag(d_lin + d_quad |nu|) (docs/architecture.md, "The vehicle model").
     """
     m11, m22, m33, m55, m66 = params.mass
     u, v, w, q, r = nu[U], nu[V], nu[W], nu[Q], nu[R]

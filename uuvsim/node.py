@@ -2,7 +2,7 @@
 
 A process is ``python -m <role> --connect ENDPOINT --run RUN --scenario NAME|PATH [...]``. It
 builds its pure core, opens a :class:`uuvsim.bus.Bus`, subscribes, declares its liveliness
-token (only then can others count on it), and steps in lockstep (DESIGN.md section 2).
+token (only then can others count on it), and steps in lockstep (docs/architecture.md section 2).
 """
 
 from __future__ import annotations

@@ -131,7 +131,7 @@ class PlantConfig:
 
 @dataclass(frozen=True)
 class ChannelConfig:
-    """The acoustic channel (DESIGN.md section 3)."""
+    """The acoustic channel (docs/architecture.md section 3)."""
 
     #: T_max: the longest delay in control periods (Assumption 1; paper section 4: 5).
     t_max: int

@@ -1,9 +1,9 @@
 """Every stream of the co-simulation, its key expression, its message kind and who may send it.
 
-Keys are namespaced by run id: ``uuvf/<run>/<stream>[/<id>]`` (DESIGN.md section 5), so parallel
-runs on one machine never see each other. For a per-vehicle stream the id in the key is the
-vehicle the message is about, and the envelope's ``id`` must equal it; a receiver checks both that
-and the sender's role (:func:`check`). Nothing here imports zenoh.
+Keys are namespaced by run id: ``uuvf/<run>/<stream>[/<id>]`` (docs/architecture.md section
+5), so parallel runs on one machine never see each other. For a per-vehicle stream the id in
+the key is the vehicle the message is about, and the envelope's ``id`` must equal it; a
+receiver checks both that and the sender's role (:func:`check`). Nothing here imports zenoh.
 """
 
 from __future__ import annotations

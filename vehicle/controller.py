@@ -108,8 +108,8 @@ class DrmpcController:
 
     def leader_reference(self, step: int, psi: float) -> np.ndarray | None:
         """eta_0(s), s = 0..N: from the leader's packet when UUV_i hears it, else the mean of
-        the neighbours' predictions minus their offsets (DESIGN.md section 3). Stale packets
-        still serve here (better an old reference than none); None before any packet."""
+        the neighbours' predictions minus their offsets (docs/architecture.md section 3). Stale
+        packets still serve here (better an old reference than none); None before any packet."""
         sources = [LEADER_ID] if LEADER_ID in self.table.newest else sorted(self.table.newest)
         refs = []
         for j in sources:

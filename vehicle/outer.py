@@ -19,7 +19,7 @@ Choices where the paper is open (README "Choices"):
   20 m away no velocity sequence reaches it in N steps, and a hard constraint would make the
   start infeasible;
 - "held" intervals: for the variant H the moves dnu(1..H-1) are fixed to 0, so the velocity
-  reference the inner loop tracks is constant over the interval (DESIGN.md section 4);
+  reference the inner loop tracks is constant over the interval (docs/architecture.md section 4);
   "open-loop" leaves them free;
 - the neighbour sum runs over follower neighbours; the leader enters through eta_i0 only.
 
