@@ -43,7 +43,7 @@ def test_outer_failure_falls_back_to_the_shifted_plan(smoke, monkeypatch):
     step = c.plan_step
 
     def fail(self, interval, *args):
-        self.last_status = "Infeasible_Problem_Detected"
+        self.last_status[interval] = "ipopt: Infeasible_Problem_Detected"
         return outer.OuterSolution(interval, np.inf, np.empty((0, 5)), np.empty((0, 5)),
                                    np.empty((0, 5)), ok=False)
 

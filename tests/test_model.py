@@ -54,6 +54,13 @@ def test_rotation_by_hand():
     np.testing.assert_allclose(j @ nu, model.kinematics(np.array([0, 0, 0, theta, psi]), nu))
 
 
+@given(st.floats(-1.4, 1.4), st.floats(-7.0, 7.0))
+def test_rotation_inverse_is_the_inverse(theta, psi):
+    eta = np.array([1.0, -2.0, 3.0, theta, psi])
+    np.testing.assert_allclose(model.rotation_inverse(eta) @ model.rotation(eta), np.eye(5),
+                               atol=1e-12)
+
+
 def test_rotation_rate_matches_finite_differences():
     eta = np.array([1, 2, 3, 0.3, 1.1])
     nu = np.array([0.8, 0.3, -0.2, 0.1, -0.19])

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from leader.path import ReferencePath
-from uuvsim import model
+from supervisor import inprocess
+from uuvsim import model, scenario
 from vehicle import outer
 
 
@@ -80,3 +81,77 @@ def test_stage_weights(problem):
     nmpc, *_ = problem
     w = nmpc.stage_weights(3)
     assert list(w[:3]) == [0.5] * 3 and set(w[3:]) == {1.0}
+
+
+# --- Gauss-Newton (the default) against ipopt (the reference) ----------------------------------
+
+#: Where Gauss-Newton converged (step below GN_STEP_TOL = 1e-5), its cost agrees with ipopt's
+#: (tol 1e-7) to this relative accuracy and its first move to this absolute accuracy (m/s, rad/s).
+GN_COST_RTOL = 1e-5
+GN_MOVE_ATOL = 1e-4
+
+
+@pytest.fixture(scope="module")
+def solvers(smoke):
+    c = smoke.controller
+    offset = np.asarray(smoke.follower(1).offset)
+    make = [lambda solver: outer.OuterNmpc(dataclasses.replace(c, solver=solver), smoke.dt_s,
+                                           offset, [np.zeros(5)])]
+    return make[0]("gauss-newton"), make[0]("ipopt"), offset
+
+
+def _case(smoke, offset, position_sd, velocity_sd, seed=0):
+    """A vehicle near its slot (position off by ~position_sd m), at step 100 of smoke."""
+    c = smoke.controller
+    rng = np.random.default_rng(seed)
+    ref, nu_ref = ReferencePath(smoke.leader).prediction(100, c.horizon, smoke.dt_s)
+    eta0 = ref[0] + offset + np.r_[rng.normal(scale=position_sd, size=3), 0.0,
+                                   rng.normal(scale=0.05)]
+    nu0 = np.clip(nu_ref[0] + rng.normal(scale=velocity_sd, size=5), -np.asarray(c.nu_max),
+                  c.nu_max)
+    neighbour = ref + rng.normal(scale=position_sd / 4, size=ref.shape)
+    return eta0, nu0, ref, neighbour
+
+
+@pytest.mark.parametrize("position_sd, velocity_sd", [(0.02, 0.01), (0.3, 0.05)])
+def test_gauss_newton_agrees_with_ipopt(solvers, smoke, position_sd, velocity_sd):
+    gn, ip, offset = solvers
+    eta0, nu0, ref, nb = _case(smoke, offset, position_sd, velocity_sd)
+    x0 = gn.initial_guess(eta0, nu0, np.tile(nu0, (smoke.controller.horizon, 1)))
+    rule = (smoke.controller.trigger_tolerance_abs, smoke.controller.trigger_tolerance_rel)
+    a = gn.solve_all(eta0, nu0, ref, [nb], x0)
+    b = ip.solve_all(eta0, nu0, ref, [nb], x0)
+    assert set(a) == set(b) == set(range(1, smoke.controller.h_max + 1))
+    assert all(gn.last_status[h] == outer.BY_GAUSS_NEWTON for h in a), gn.last_status
+    for h in a:
+        assert a[h].ok and b[h].ok
+        assert abs(a[h].cost - b[h].cost) <= GN_COST_RTOL * max(1.0, abs(b[h].cost)), h
+        np.testing.assert_allclose(a[h].nu[0], b[h].nu[0], atol=GN_MOVE_ATOL)
+    costs = {h: s.cost for h, s in a.items()}
+    assert outer.choose_interval(costs, *rule) == outer.choose_interval(
+        {h: s.cost for h, s in b.items()}, *rule)
+
+
+def test_a_transient_gauss_newton_cannot_finish_goes_to_ipopt(solvers, smoke):
+    # Far off and with the terminal set active: Gauss-Newton does not converge in
+    # GN_MAX_ITERATIONS from a held-velocity start, and the variant is solved by ipopt instead.
+    gn, ip, offset = solvers
+    eta0, nu0, ref, nb = _case(smoke, offset, 2.0, 0.2)
+    x0 = gn.initial_guess(eta0, nu0, np.tile(nu0, (smoke.controller.horizon, 1)))
+    a = gn.solve(1, eta0, nu0, ref, [nb], x0)
+    b = ip.solve(1, eta0, nu0, ref, [nb], x0)
+    assert gn.last_status[1] == outer.BY_IPOPT
+    assert a.ok and a.cost == pytest.approx(b.cost, rel=1e-9)
+
+
+def test_gauss_newton_and_ipopt_fly_the_same_closed_loop(smoke):
+    # 30 s of smoke: the transient (ipopt takes the variants Gauss-Newton cannot finish) and
+    # the approach to the formation. Same broadcasts, errors equal to GN_MOVE_ATOL-level drift.
+    short = scenario.with_overrides(smoke, duration_s=30.0)
+    runs = {solver: inprocess.run(dataclasses.replace(short, controller=dataclasses.replace(
+        short.controller, solver=solver))) for solver in outer.SOLVERS}
+    gn, ip = runs["gauss-newton"]["followers"], runs["ipopt"]["followers"]
+    for i in gn:
+        assert gn[i]["broadcasts"] == ip[i]["broadcasts"], i
+        assert gn[i]["final_error_m"] == pytest.approx(ip[i]["final_error_m"], abs=1e-3), i
+        assert gn[i]["solver_fallbacks"] == ip[i]["solver_fallbacks"] == 0

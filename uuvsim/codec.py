@@ -13,6 +13,8 @@ Each kind is a frozen dataclass; an array field declares its shape in ``field(me
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -254,13 +256,13 @@ def _unpack_array(value, meta, where: str) -> np.ndarray:
     for got, exp in zip(dims, want, strict=True):
         if got < 0 or (exp is not None and got != exp):
             raise CodecError(f"{where}: shape {dims} does not match {list(want)}")
-    count = int(np.prod(dims)) if dims else 1
+    count = math.prod(dims)
     if count > MAX_ARRAY_ELEMENTS:
         raise CodecError(f"{where}: {count} elements exceed the limit {MAX_ARRAY_ELEMENTS}")
     if len(data) != 8 * count:
         raise CodecError(f"{where}: {len(data)} bytes of data for shape {dims}")
     arr = np.frombuffer(data, dtype=_FLOAT64_LE).reshape(dims).astype(float)
-    if meta["finite"] and not np.all(np.isfinite(arr)):
+    if meta["finite"] and not np.isfinite(arr).all():
         raise CodecError(f"{where}: non-finite values")
     return arr
 
@@ -294,7 +296,7 @@ def _unpack_value(value, tp, meta, where: str):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise CodecError(f"{where}: expected a number")
-        if not np.isfinite(value):
+        if not math.isfinite(value):
             raise CodecError(f"{where}: non-finite value")
         return float(value)
     if tp is str:
@@ -304,10 +306,16 @@ def _unpack_value(value, tp, meta, where: str):
     raise TypeError(f"unsupported field type {tp!r}")  # a schema bug, not bad input
 
 
-def _unpack_fields(cls, table: dict, where: str, envelope: set):
-    hints = typing.get_type_hints(cls)
+@functools.cache
+def _schema(cls) -> tuple[dict, tuple, frozenset]:
+    """(type hints, fields, field names) of a message dataclass: resolving the hints of
+    postponed annotations is slow, and every received message needs them."""
     fields = dataclasses.fields(cls)
-    names = {f.name for f in fields}
+    return typing.get_type_hints(cls), fields, frozenset(f.name for f in fields)
+
+
+def _unpack_fields(cls, table: dict, where: str, envelope: set):
+    hints, fields, names = _schema(cls)
     extra = set(table) - names - envelope
     if extra:
         raise CodecError(f"{where}: unknown fields {sorted(map(str, extra))}")

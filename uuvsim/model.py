@@ -150,6 +150,20 @@ def rotation(eta: np.ndarray) -> np.ndarray:
     return out
 
 
+def rotation_inverse(eta: np.ndarray) -> np.ndarray:
+    """J(eta)^-1 (NED rates to body velocities), in closed form: J = blockdiag(R, 1, 1/cos
+    theta) with R = Rz(psi) Ry(theta) orthonormal, so J^-1 = blockdiag(R', 1, cos theta)."""
+    ct, st = math.cos(eta[THETA]), math.sin(eta[THETA])
+    cp, sp = math.cos(eta[PSI]), math.sin(eta[PSI])
+    out = np.zeros((DOF, DOF))
+    out[:3, 0] = (ct * cp, -sp, st * cp)
+    out[:3, 1] = (ct * sp, cp, st * sp)
+    out[:3, 2] = (-st, 0.0, ct)
+    out[3, 3] = 1.0
+    out[4, 4] = ct
+    return out
+
+
 def rotation_rate(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
     """dJ/dt along the motion: (dJ/dtheta) theta' + (dJ/dpsi) psi', with theta' = q, psi' = r/cos.
 

@@ -87,6 +87,9 @@ class ControllerConfig:
     trigger_tolerance_abs: float
     trigger_tolerance_rel: float
     auxiliary_law: bool = True
+    #: Outer NMPC solver: Gauss-Newton SQP with hpipm (ipopt where it does not converge), or
+    #: ipopt alone (the exact reference). See vehicle.outer.
+    solver: Literal["gauss-newton", "ipopt"] = "gauss-newton"
     feso: FesoConfig = field(default_factory=FesoConfig)
 
     def check(self, where: str) -> None:

@@ -72,7 +72,8 @@ class DrmpcController:
         params = model.NOMINAL  # the controller knows only the nominal model (eq. 17)
         self.params = params
         self.outer = outer.OuterNmpc(c, self.dt, self.offset,
-                                     [self.offsets[j] for j in self.followers_heard])
+                                     [self.offsets[j] for j in self.followers_heard],
+                                     h_max=self.h_max)
         self.inner = inner.InnerRmpc(c, params, self.dt, len(self.followers_heard))
         self.feso = Feso(c.feso, params, self.dt)
         self.table = NeighbourTable(self.senders, scenario.channel.t_max)
@@ -81,7 +82,7 @@ class DrmpcController:
         self._tau_max = np.asarray(c.tau_max)
         self.started = False
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
-                         "outer_solves": 0}
+                         "outer_solves": 0, "outer_by_ipopt": 0}
 
     # --- life cycle --------------------------------------------------------------------------
 
@@ -175,22 +176,18 @@ class DrmpcController:
         else:
             nu_prev = self.plan_nu[min(k - 1 - self.plan_step, self.n - 1)]
         x0 = self.outer.initial_guess(eta, nu_prev, plan)
-        solutions = {}
 
-        def attempt(h: int) -> None:
-            self.counters["outer_solves"] += 1
-            solutions[h] = self.outer.solve(h, eta, nu_prev, ref, nb_eta, x0)
+        def accepted(costs: dict[int, float]) -> bool:
+            # Searching H_max, H_max - 1, ... the first variant rule (20) accepts is H*.
+            return outer.choose_interval(costs, c.trigger_tolerance_abs,
+                                         c.trigger_tolerance_rel) > 1
 
-        attempt(1)
-        chosen = 1
-        if solutions[1].ok:
-            for h in range(self.h_max, 1, -1):
-                attempt(h)
-                costs = {1: solutions[1].cost, h: solutions[h].cost}
-                if outer.choose_interval(costs, c.trigger_tolerance_abs,
-                                         c.trigger_tolerance_rel) == h:
-                    chosen = h
-                    break
+        solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted)
+        self.counters["outer_solves"] += len(solutions)
+        self.counters["outer_by_ipopt"] += sum(
+            self.outer.last_status.get(h) == outer.BY_IPOPT for h in solutions)
+        chosen = outer.choose_interval({h: s.cost for h, s in solutions.items()},
+                                       c.trigger_tolerance_abs, c.trigger_tolerance_rel)
         best = solutions[chosen]
         fallback = not best.ok
         if fallback:
@@ -257,7 +254,7 @@ def in_own_frame(eta_j: np.ndarray, nu_j: np.ndarray, eta_i: np.ndarray) -> np.n
     around would be pulled to reverse at its neighbour's forward speed). We compare
     J(eta_i)^-1 J(eta_j(s)) nu_j(s), with UUV_i's current pose.
     """
-    back = np.linalg.inv(model.rotation(eta_i))
+    back = model.rotation_inverse(eta_i)
     return np.array([back @ (model.rotation(e) @ v) for e, v in zip(eta_j, nu_j, strict=True)])
 
 

@@ -57,7 +57,7 @@ class Feso:
 
     def nu_hat(self) -> np.ndarray:
         """Estimated body velocity nu_hat = J(eta_hat)^-1 omega_hat."""
-        return np.linalg.solve(model.rotation(self.eta_hat), self.omega_hat)
+        return model.rotation_inverse(self.eta_hat) @ self.omega_hat
 
     def update(self, eta: np.ndarray, tau: np.ndarray) -> None:
         """Advances one period under the thrust ``tau`` held over it, then takes the new
@@ -78,7 +78,7 @@ class Feso:
         corr_x = -c.b3 * (sig(e1, self.a3) + sig1)
         for _ in range(c.substeps):
             j = model.rotation(self.eta_hat)
-            nu_hat = np.linalg.solve(j, self.omega_hat)
+            nu_hat = model.rotation_inverse(self.eta_hat) @ self.omega_hat
             h_nu = np.array(model.coriolis_damping(nu_hat, self.params))
             d_eta = self.omega_hat + corr_eta
             d_omega = self.x_hat + j @ (self._minv * (tau - h_nu)) + corr_omega
@@ -91,5 +91,5 @@ class Feso:
         """The estimate as a body-frame force (N, N m): M J^-1 (X_hat - J' nu_hat)."""
         nu_hat = self.nu_hat()
         jdot_nu = model.rotation_rate(self.eta_hat, nu_hat) @ nu_hat
-        return np.asarray(self.params.mass) * np.linalg.solve(
-            model.rotation(self.eta_hat), self.x_hat - jdot_nu)
+        return np.asarray(self.params.mass) * (model.rotation_inverse(self.eta_hat)
+                                               @ (self.x_hat - jdot_nu))

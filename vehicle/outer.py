@@ -5,7 +5,7 @@ Problem P_{i,1} of UUV_i at a trigger step, over N steps with the Euler kinemati
     min  sum_{s<N} w_s L_{i,1}[s] + ||eta_i0(N)||^2_P1 + rho * slack
     L_{i,1}[s] = ||eta_i0(s)||^2_Q1 + ||dnu(s)||^2_R1 + sum_j ||eta_ij(s)||^2_Q1'      (eq. 18)
     s.t. eta(s+1) = eta(s) + T J(eta(s)) nu(s),  eta(0) = measured eta
-         nu(s) = nu(s-1) + dnu(s),  nu(-1) = measured nu
+         nu(s) = nu(s-1) + dnu(s),  nu(-1) = the velocity reference in force
          |nu(s)| <= nu_max, |dnu(s)| <= dnu_max                                       (eq. 19)
          ||eta_i0(N)||^2_P1 <= sigma_1 + slack,  slack >= 0
          |theta(s)| <= THETA_LIMIT (soft)
@@ -18,13 +18,26 @@ Choices where the paper is open (README "Choices"):
 - the terminal set Omega_i1 of eq. 19 is a soft constraint (exact penalty rho on a slack): from
   20 m away no velocity sequence reaches it in N steps, and a hard constraint would make the
   start infeasible;
-- "held" intervals: for the variant H the moves dnu(1..H-1) are fixed to 0, so the velocity
-  reference the inner loop tracks is constant over the interval (docs/architecture.md section 4);
-  "open-loop" leaves them free;
+- "held" intervals: for the variant H the moves dnu(1..H-1) are 0, so the velocity reference
+  the inner loop tracks is constant over the interval (DESIGN section 4); "open-loop" leaves
+  them free. The hold is a parameter, a 0/1 mask m_s on the moves (dnu(s) = m_s u_s, the R1
+  term on u_s, so a masked u_s is 0 at the optimum): every variant has the same structure;
 - the neighbour sum runs over follower neighbours; the leader enters through eta_i0 only.
 
-One CasADi/ipopt NLP (multiple shooting) serves every H: the variants differ only in the
-weights (parameters) and the bounds on dnu. Nothing here imports zenoh or rerun.
+One problem, two solvers (``controller.solver``):
+
+- ``"gauss-newton"`` (default): Gauss-Newton SQP on the residual form of the cost, multiple
+  shooting, each QP solved by hpipm's Riccati-based interior point method over the stage
+  structure, from the shifted previous plan, with a backtracking line search on an exact L1
+  merit function, until the step is below GN_STEP_TOL. A variant that has not converged after
+  GN_MAX_ITERATIONS (a transient in which the soft terminal set is active: Gauss-Newton
+  linearises its quadratic constraint and converges slowly there) is solved by ipopt instead.
+  Every decision counts iterations, never time, so a run stays a pure function of its inputs;
+- ``"ipopt"``: the exact-Hessian interior point reference for every variant.
+
+Variables in hpipm's stage order: X_0 is empty (eta(0) and nu(-1) are parameters), U_s = u_s (5)
+and X_s = [eta(s); nu(s-1)] (10) for s = 1..N; the slack is a sixth move of U_{N-1} carried
+into X_N (hpipm takes no move at the last stage). Nothing here imports zenoh or rerun.
 """
 
 from __future__ import annotations
@@ -32,6 +45,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+import daqp
 import numpy as np
 
 from uuvsim import model
@@ -42,6 +56,20 @@ from uuvsim.scenario import ControllerConfig
 #: may be pitched beyond it, and a hard bound would leave it with no feasible plan at all.
 THETA_LIMIT = 1.0
 THETA_PENALTY = 1e3
+#: Gauss-Newton: converged when the step (infinity norm over every variable) is below
+#: GN_STEP_TOL; after GN_MAX_ITERATIONS the variant goes to ipopt.
+GN_STEP_TOL = 1e-5
+GN_MAX_ITERATIONS = 4
+#: Smallest step length of the backtracking line search.
+GN_MIN_STEP = 1.0 / 64
+#: A converged plan must satisfy the dynamics and the bounds of eq. 19 to this accuracy.
+FEASIBILITY_TOL = 1e-6
+#: Regularisation of the condensed Hessian, and the curvature given to the slack (it has none;
+#: daqp needs a positive definite Hessian, and the slack ends on a bound or the terminal row).
+GN_REGULARISATION = 1e-9
+GN_SLACK_CURVATURE = 1e-6
+#: daqp's exit flags of a solved problem (1: optimal, 2: optimal with soft constraints).
+_DAQP_OK = (1, 2)
 #: ipopt from a cold start (no multipliers yet) ...
 _IPOPT_COLD = {
     "expand": True,
@@ -67,6 +95,9 @@ _IPOPT_WARM = {
     "ipopt.warm_start_slack_bound_push": 1e-6,
 }
 _OK_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+#: last_status values of a solved variant, and the values of ``controller.solver``.
+BY_GAUSS_NEWTON, BY_IPOPT = "gauss-newton", "ipopt"
+SOLVERS = (BY_GAUSS_NEWTON, BY_IPOPT)
 
 
 @dataclass(frozen=True)
@@ -81,23 +112,69 @@ class OuterSolution:
     ok: bool
 
 
+def _failed(interval: int) -> OuterSolution:
+    empty = np.empty((0, model.DOF))
+    return OuterSolution(interval, np.inf, empty, empty, empty, ok=False)
+
+
+class _Buffered:
+    """A casadi Function called through ``Function.buffer()`` on preallocated arrays: the
+    nonzeros of every input and output, read and written in place (no conversions)."""
+
+    def __init__(self, fn: ca.Function):
+        self._buf, self._call = fn.buffer()
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a).cast("B"))
+        for i, a in enumerate(self.res):
+            self._buf.set_res(i, memoryview(a).cast("B"))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for dst, src in zip(self.args, args, strict=True):
+            dst[:] = src
+        self._call()
+        return self.res
+
+
+class _GaussNewton:
+    """Condensed Gauss-Newton data of the outer problem, on the moves u and the slack.
+
+    ``rollout(u, p)`` gives eta(1..N) and its sensitivity G = d eta / d u through f1;
+    ``data(z, p, lam)`` the diagonal Gauss-Newton Hessian, the gradient, the terminal-set row
+    and its value of the multiple-shooting problem at z; ``check(z, p)`` its cost and
+    constraint values. The condensed QP follows by the chain rule (see OuterNmpc).
+    """
+
+    def __init__(self, rollout: ca.Function, eta_only: ca.Function, data: ca.Function,
+                 check: ca.Function):
+        self.rollout = _Buffered(rollout)
+        self.eta_only = _Buffered(eta_only)
+        self.data = _Buffered(data)
+        self.check = _Buffered(check)
+
+
 class OuterNmpc:
     """P_{i,1} for one vehicle with ``n_neighbours`` follower neighbour slots."""
 
     def __init__(self, config: ControllerConfig, dt: float, offset: np.ndarray,
-                 neighbour_offsets: list[np.ndarray]):
+                 neighbour_offsets: list[np.ndarray], h_max: int | None = None):
         self.config = config
         self.dt = dt
         self.n = config.horizon
         self.n_nb = len(neighbour_offsets)
+        #: The variants H = 1..h_max solved at a trigger.
+        self.h_max = config.h_max if h_max is None else h_max
+        self._warm: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._terminal_multiplier: dict[int, float] = {}
+        #: How the last solve of each variant ended: BY_GAUSS_NEWTON, BY_IPOPT, or why it failed.
+        self.last_status: dict[int, str] = {}
+        #: Iterations of the last solve (Gauss-Newton steps, plus ipopt's if it took over).
+        self.last_iterations = 0
         self._build(np.asarray(offset, dtype=float),
                     [np.asarray(o, dtype=float) for o in neighbour_offsets])
-        self._warm: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        #: ipopt's return status and iteration count of the last solve, for logs and tests.
-        self.last_status = ""
-        self.last_iterations = 0
 
-    # --- the NLP ----------------------------------------------------------------------------
+    # --- the problem (shared by both solvers) ------------------------------------------------
 
     def _build(self, offset: np.ndarray, nb_offsets: list[np.ndarray]) -> None:
         c, n, dof = self.config, self.n, model.DOF
@@ -107,60 +184,128 @@ class OuterNmpc:
         nbs = [ca.SX.sym(f"nb{j}", dof, n + 1) for j in range(self.n_nb)]
         active = ca.SX.sym("active", max(self.n_nb, 1))
         weights = ca.SX.sym("w", n)                   # 1/hbar or 1 per stage
-        q1, r1, p1 = (ca.DM(getattr(c, k)) for k in ("q1", "r1", "p1"))
-        q1n = ca.DM(c.q1_neighbour)
+        mask = ca.SX.sym("mask", n)                   # 0: the move dnu(s) is held at 0
+        sq = {k: np.sqrt(np.asarray(getattr(c, k), dtype=float))
+              for k in ("q1", "r1", "p1", "q1_neighbour")}
 
-        w, lbw_keys, g = [], [], []
-        eta = eta0
-        nu = nu_prev
-        cost = 0
+        z, residuals, defects = [], [], []
+        idx_u, idx_nu, idx_eta = [], [], []
+        count = 0
+        eta, nu = eta0, nu_prev
         for s in range(n):
-            dnu = ca.SX.sym(f"dnu{s}", dof)
-            nu_s = ca.SX.sym(f"nu{s}", dof)
-            eta_next = ca.SX.sym(f"eta{s + 1}", dof)
-            w += [dnu, nu_s, eta_next]
-            lbw_keys += [("dnu", s), ("nu", s), ("eta", s + 1)]
-            g += [nu_s - nu - dnu, eta_next - ca.vertcat(*model.euler_eta(eta, nu_s, self.dt, ca))]
-            e0 = eta - ref[:, s] - offset
-            stage = ca.sumsqr(ca.sqrt(q1) * e0) + ca.sumsqr(ca.sqrt(r1) * dnu)
+            u = ca.SX.sym(f"u{s}", dof)
+            z.append(u)
+            idx_u.append(np.arange(count, count + dof))
+            count += dof
+            # L(s) at eta(s) (eq. 18); at s = 0 it is a constant, kept so that V^H is the whole
+            # cost of eq. 18.
+            sw = ca.sqrt(weights[s])
+            residuals.append(sw * sq["q1"] * (eta - ref[:, s] - offset))
+            residuals.append(sw * sq["r1"] * u)
             for j, (nb, nb_off) in enumerate(zip(nbs, nb_offsets, strict=True)):
-                eij = eta - nb[:, s] - (offset - nb_off)
-                stage += active[j] * ca.sumsqr(ca.sqrt(q1n) * eij)
-            cost += weights[s] * stage
-            theta = eta_next[model.THETA]
-            cost += THETA_PENALTY * (ca.fmax(0, theta - THETA_LIMIT) ** 2
-                                     + ca.fmax(0, -theta - THETA_LIMIT) ** 2)
-            eta, nu = eta_next, nu_s
-        slack = ca.SX.sym("slack")
-        w.append(slack)
+                residuals.append(sw * ca.sqrt(active[j]) * sq["q1_neighbour"]
+                                 * (eta - nb[:, s] - (offset - nb_off)))
+            nu_s = nu + mask[s] * u
+            f1 = ca.vertcat(*model.euler_eta(eta, nu_s, self.dt, ca), nu_s)
+            if s == n - 1:
+                slack_move = ca.SX.sym("slack_move")
+                z.append(slack_move)
+                idx_slack_move = count
+                count += 1
+                f1 = ca.vertcat(f1, slack_move)
+            x_next = ca.SX.sym(f"x{s + 1}", f1.numel())  # [eta(s+1); nu(s) (; slack)]
+            z.append(x_next)
+            idx_eta.append(np.arange(count, count + dof))
+            idx_nu.append(np.arange(count + dof, count + 2 * dof))
+            count += x_next.numel()
+            defects.append(x_next - f1)
+            eta, nu = x_next[:dof], x_next[dof:2 * dof]
+            theta = eta[model.THETA]
+            residuals.append(np.sqrt(THETA_PENALTY) * ca.vertcat(
+                ca.fmax(0, theta - THETA_LIMIT), ca.fmax(0, -theta - THETA_LIMIT)))
+        slack = x_next[2 * dof]
         e_n = eta - ref[:, n] - offset
-        terminal = ca.sumsqr(ca.sqrt(p1) * e_n)
-        cost += terminal + c.terminal_slack_weight * slack
-        g.append(terminal - slack)
+        residuals.append(sq["p1"] * e_n)
+        terminal = ca.sumsqr(sq["p1"] * e_n)
 
-        p = ca.vertcat(eta0, nu_prev, ca.vec(ref), *[ca.vec(b) for b in nbs], active, weights)
-        nlp = {"x": ca.vertcat(*w), "p": p, "f": cost, "g": ca.vertcat(*g)}
+        z = ca.vertcat(*z)
+        r = ca.vertcat(*residuals)
+        p = ca.vertcat(eta0, nu_prev, ca.vec(ref), *[ca.vec(b) for b in nbs], active, weights,
+                       mask)
+        cost = ca.sumsqr(r) + c.terminal_slack_weight * slack
+        # Rows in hpipm's order: each stage's gaps, then the terminal set at the last stage.
+        g = ca.vertcat(*defects, terminal - slack)
+        self._nz, self._np, self._ng = z.numel(), p.numel(), g.numel()
+        self._idx_u = np.array(idx_u)
+        self._idx_nu = np.array(idx_nu)
+        self._idx_eta = np.array(idx_eta)
+        self._idx_slack = np.array([idx_slack_move, self._nz - 1])
+        lbz = np.full(self._nz, -np.inf)
+        ubz = np.full(self._nz, np.inf)
+        for s in range(n):
+            lbz[self._idx_u[s]], ubz[self._idx_u[s]] = -np.asarray(c.dnu_max), c.dnu_max
+            lbz[self._idx_nu[s]], ubz[self._idx_nu[s]] = -np.asarray(c.nu_max), c.nu_max
+        lbz[self._idx_slack] = 0.0
+        self._lbz, self._ubz = lbz, ubz
+        self._lbg = np.concatenate([np.zeros(self._ng - 1), [-np.inf]])
+        self._ubg = np.concatenate([np.zeros(self._ng - 1), [c.sigma1]])
+
+        nlp = {"x": z, "p": p, "f": cost, "g": g}
         self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, _IPOPT_COLD)
         self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, _IPOPT_WARM)
-        self._nx = int(ca.vertcat(*w).numel())
-        self._ng_eq = n * 2 * dof
-        self._keys = lbw_keys
-        stride = 3 * dof
-        self._idx_dnu = np.array([s * stride + np.arange(dof) for s in range(n)])
-        self._idx_nu = self._idx_dnu + dof
-        self._idx_eta = self._idx_dnu + 2 * dof
-        # Bounds that every variant shares.
-        lbx = np.full(self._nx, -np.inf)
-        ubx = np.full(self._nx, np.inf)
+        self._gn = None
+        if c.solver == "gauss-newton":
+            self._gn = self._build_gauss_newton(z, p, r, cost, g, slack, (eta0, nu_prev, mask))
+
+    def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> _GaussNewton:
+        """The functions of the condensed Gauss-Newton step (see :meth:`_gauss_newton_step`).
+
+        The Gauss-Newton Hessian 2 Jr'Jr of the multiple-shooting problem is diagonal (every
+        residual of eq. 18 depends on one variable), and so is the curvature of the terminal
+        set, lam_t d2T (its multiplier from the previous QP times its second derivative, which
+        plain Gauss-Newton drops and then oscillates while the set is active).
+        """
+        n, dof = self.n, model.DOF
+        eta0, nu_prev, mask = rollout_symbols
+        lam = ca.SX.sym("lam_terminal")
+        jr = ca.jacobian(r, z)
+        terminal_hess, _ = ca.hessian(g[-1], z)
+        hess = 2 * ca.mtimes(jr.T, jr) + lam * terminal_hess
+        rows, cols = hess.sparsity().get_triplet()
+        if rows != cols:
+            raise AssertionError("the outer Gauss-Newton Hessian must be diagonal")
+        grad = 2 * ca.mtimes(jr.T, r) + self.config.terminal_slack_weight * ca.jacobian(
+            slack, z).T
+        diag = ca.densify(ca.diag(hess))
+        grad = ca.densify(grad)
+        a_t = ca.densify(ca.gradient(g[-1], z))
+        iu, ie, inu = (list(map(int, i.ravel())) for i in (self._idx_u, self._idx_eta,
+                                                           self._idx_nu))
+        ks = list(map(int, self._idx_slack))
+        # Split by kind of variable: moves u, states eta, velocities nu, the slack (both copies).
+        data = ca.Function("outer_gn_data", [z, p, lam], [
+            diag[iu], diag[ie], diag[inu], grad[iu], grad[ie], grad[inu], ca.sum1(grad[ks]),
+            a_t[iu], a_t[ie], a_t[inu], ca.sum1(a_t[ks]), g[-1]])
+        check = ca.Function("outer_check", [z, p], [cost, ca.densify(g)])
+        # Single shooting: eta(1..N) as functions of the moves, through the same f1.
+        u = ca.SX.sym("u", n * dof)
+        eta, nu, etas = eta0, nu_prev, []
         for s in range(n):
-            lbx[self._idx_dnu[s]] = -np.asarray(c.dnu_max)
-            ubx[self._idx_dnu[s]] = np.asarray(c.dnu_max)
-            lbx[self._idx_nu[s]] = -np.asarray(c.nu_max)
-            ubx[self._idx_nu[s]] = np.asarray(c.nu_max)
-        lbx[-1], ubx[-1] = 0.0, np.inf
-        self._lbx, self._ubx = lbx, ubx
-        self._lbg = np.concatenate([np.zeros(self._ng_eq), [-np.inf]])
-        self._ubg = np.concatenate([np.zeros(self._ng_eq), [c.sigma1]])
+            nu = nu + mask[s] * u[s * dof:(s + 1) * dof]
+            eta = ca.vertcat(*model.euler_eta(eta, nu, self.dt, ca))
+            etas.append(eta)
+        etas = ca.vertcat(*etas)
+        rollout = ca.Function("outer_rollout", [u, p], [etas, ca.densify(ca.jacobian(etas, u))])
+        eta_only = ca.Function("outer_rollout_eta", [u, p], [etas])
+        # nu(0..N-1) = nu(-1) + L (m u): L sums the moves up to each stage.
+        self._cumulate = np.kron(np.tril(np.ones((n, n))), np.eye(dof))
+        self._condensed: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._nu_max = np.tile(np.asarray(self.config.nu_max, dtype=float), n)
+        self._dnu_max = np.tile(np.asarray(self.config.dnu_max, dtype=float), n)
+        self._sense = np.zeros(2 * n * dof + 2, dtype=np.int32)  # all inequalities
+        return _GaussNewton(rollout, eta_only, data, check)
+
+    # --- parameters and guesses --------------------------------------------------------------
 
     def stage_weights(self, interval: int) -> np.ndarray:
         """w_s of eq. 18: 1/hbar for the first H stages, 1 after."""
@@ -168,66 +313,212 @@ class OuterNmpc:
         w[:interval] = 1.0 / self.config.hbar
         return w
 
-    def _bounds(self, interval: int) -> tuple[np.ndarray, np.ndarray]:
-        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+    def move_mask(self, interval: int) -> np.ndarray:
+        """m_s: 0 where the move dnu(s) is held at 0 ("held": s = 1..H-1), else 1."""
+        m = np.ones(self.n)
         if self.config.interval == "held":
-            for s in range(1, interval):
-                lbx[self._idx_dnu[s]] = 0.0
-                ubx[self._idx_dnu[s]] = 0.0
-        return lbx, ubx
+            m[1:interval] = 0.0
+        return m
+
+    def parameters(self, interval: int, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
+                   neighbours: list[np.ndarray | None]) -> np.ndarray:
+        """p of the variant H: eta(0), nu(-1), eta_0(0..N), eta_j(0..N), activity, w, m."""
+        size = (self.n + 1) * model.DOF
+        active = np.array([0.0 if nb is None else 1.0 for nb in neighbours] or [0.0])
+        nb_cols = [np.zeros(size) if nb is None else np.asarray(nb).ravel() for nb in neighbours]
+        return np.concatenate([eta0, nu0, np.asarray(ref).ravel(), *nb_cols, active,
+                               self.stage_weights(interval), self.move_mask(interval)])
 
     def initial_guess(self, eta0: np.ndarray, nu0: np.ndarray,
                       nu_plan: np.ndarray | None) -> np.ndarray:
         """A primal start: ``nu_plan`` (or nu0 held) rolled out through f1 from eta0."""
-        x = np.zeros(self._nx)
+        z = np.zeros(self._nz)
         nu_prev = np.asarray(nu0, dtype=float)
         eta = np.asarray(eta0, dtype=float)
         for s in range(self.n):
             nu_s = nu_prev if nu_plan is None else nu_plan[s]
-            x[self._idx_dnu[s]] = nu_s - nu_prev
-            x[self._idx_nu[s]] = nu_s
+            z[self._idx_u[s]] = nu_s - nu_prev
+            z[self._idx_nu[s]] = nu_s
             eta = np.array(model.euler_eta(eta, nu_s, self.dt))
-            x[self._idx_eta[s]] = eta
+            z[self._idx_eta[s]] = eta
             nu_prev = nu_s
-        return x
+        return z
 
-    def solve(self, interval: int, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
-              neighbours: list[np.ndarray | None], x0: np.ndarray) -> OuterSolution:
-        """Solves the variant ``interval`` = H from the primal start ``x0``.
+    def _solution(self, interval: int, z: np.ndarray, cost: float,
+                  eta0: np.ndarray) -> OuterSolution:
+        dnu = z[self._idx_u] * self.move_mask(interval)[:, None]
+        return OuterSolution(interval, cost, np.vstack([eta0, z[self._idx_eta]]),
+                             z[self._idx_nu].copy(), dnu, ok=True)
+
+    # --- solving -----------------------------------------------------------------------------
+
+    def solve_all(self, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
+                  neighbours: list[np.ndarray | None], x0: np.ndarray,
+                  accept=None) -> dict[int, OuterSolution]:
+        """Solves the variants of one trigger from the primal start ``x0``: H = 1 first, then
+        H_max, H_max - 1, ... until ``accept(costs)`` says the variants so far decide rule (20)
+        (without ``accept``, all of them; a failed H = 1 ends the search).
 
         ``ref``: eta_0(s), s = 0..N, shape (N+1, 5); ``neighbours``: per slot the neighbour's
         eta_j(s), s = 0..N, or None when no fresh prediction is at hand (its term is dropped).
         """
-        active = np.array([0.0 if nb is None else 1.0 for nb in neighbours] or [0.0])
-        nb_cols = [np.zeros((self.n + 1) * model.DOF) if nb is None else nb.ravel()
-                   for nb in neighbours]
-        p = np.concatenate([eta0, nu0, ref.ravel(), *nb_cols, active,
-                            self.stage_weights(interval)])
-        lbx, ubx = self._bounds(interval)
-        x0 = np.clip(x0, lbx, ubx)
-        args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self._lbg, "ubg": self._ubg}
+        out = {1: self.solve(1, eta0, nu0, ref, neighbours, x0)}
+        if not out[1].ok:
+            return out
+        for h in range(self.h_max, 1, -1):
+            out[h] = self.solve(h, eta0, nu0, ref, neighbours, x0)
+            if accept is not None and accept({k: v.cost for k, v in out.items()}):
+                break
+        return out
+
+    def solve(self, interval: int, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
+              neighbours: list[np.ndarray | None], x0: np.ndarray) -> OuterSolution:
+        """Solves the variant ``interval`` = H from the primal start ``x0``."""
+        p = self.parameters(interval, eta0, nu0, ref, neighbours)
+        self.last_iterations = 0
+        if self._gn is not None:
+            sol = self._solve_gauss_newton(interval, p, x0, eta0)
+            if sol is not None:
+                return sol
+        return self._solve_ipopt(interval, p, x0, eta0)
+
+    def _shooting_point(self, u: np.ndarray, slack: float, eta: np.ndarray,
+                        p: np.ndarray, nu_prev: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The multiple-shooting z of the moves u (its gaps closed by the rollout eta)."""
+        n, dof = self.n, model.DOF
+        z = np.empty(self._nz)
+        moves = u.reshape(n, dof)
+        z[self._idx_u] = moves
+        z[self._idx_nu] = nu_prev + np.cumsum(moves * mask[:, None], axis=0)
+        z[self._idx_eta] = eta.reshape(n, dof)
+        z[self._idx_slack] = slack
+        return z
+
+    def _solve_gauss_newton(self, interval: int, p: np.ndarray, x0: np.ndarray,
+                            eta0: np.ndarray) -> OuterSolution | None:
+        """Condensed Gauss-Newton SQP from x0's moves; None if it has not converged after
+        GN_MAX_ITERATIONS (ipopt takes over).
+
+        Each step solves, with daqp, the QP in (du, dslack) of the problem linearised at u:
+
+            min 0.5 du' (diag(h_u) + G' diag(h_eta) G) du + (g_u + G' g_eta + L' g_nu)' du
+                + g_slack dslack
+            s.t. the dnu and nu boxes of eq. 19 (nu = nu(-1) + L m u), slack >= 0, and the
+                 terminal set linearised: T + a_u' du - dslack <= sigma_1 + slack
+
+        (h, g: the diagonal Gauss-Newton Hessian and the gradient in the multiple-shooting
+        variables; G = d eta / d u; a: the terminal set's gradient), then backtracks on the exact
+        L1 merit function cost + mu max(0, terminal-set violation).
+        """
+        gn, n, dof = self._gn, self.n, model.DOF
+        nv = n * dof
+        mask = self.move_mask(interval)
+        nu_prev = p[dof:2 * dof]
+        lm, hess, rows = self._condensed_buffers(interval, mask)
+        nu_max, dnu_max = self._nu_max, self._dnu_max
+        u = np.clip(x0[self._idx_u].ravel(), -dnu_max, dnu_max)
+        eta = gn.eta_only(u, p)[0]
+        _, g = gn.check(self._shooting_point(u, 0.0, eta, p, nu_prev, mask), p)
+        slack = max(0.0, g[-1] - self._ubg[-1])          # start inside Omega + slack
+        lam = self._terminal_multiplier.get(interval, 0.0)
+        rho = self.config.terminal_slack_weight
+        diagonal = np.arange(nv)
+        q = np.empty(nv + 1)
+        upper = np.empty(2 * nv + 2)
+        lower = np.empty(2 * nv + 2)
+        step, used = np.inf, 0
+        while used < GN_MAX_ITERATIONS and step > GN_STEP_TOL:
+            eta, jac = gn.rollout(u, p)
+            big_g = jac.reshape((nv, nv), order="F")
+            z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+            h_u, h_eta, h_nu, g_u, g_eta, g_nu, g_s, a_u, a_eta, a_nu, a_s, t_val = gn.data(
+                z, p, lam)
+            hess[:-1, :-1] = big_g.T @ (h_eta[:, None] * big_g)
+            if h_nu.any():  # no cost term acts on nu directly today
+                hess[:-1, :-1] += lm.T @ (h_nu[:, None] * lm)
+            hess[diagonal, diagonal] += h_u + GN_REGULARISATION
+            q[:-1] = g_u + big_g.T @ g_eta + lm.T @ g_nu
+            q[-1] = g_s[0]
+            rows[-1, :-1] = a_u + big_g.T @ a_eta + lm.T @ a_nu
+            rows[-1, -1] = a_s[0]
+            nu_now = z[self._idx_nu].ravel()
+            upper[:nv], lower[:nv] = dnu_max - u, -dnu_max - u
+            upper[nv], lower[nv] = np.inf, -slack
+            upper[nv + 1:-1], lower[nv + 1:-1] = nu_max - nu_now, -nu_max - nu_now
+            upper[-1], lower[-1] = self._ubg[-1] - t_val[0], -np.inf
+            dx, _, exitflag, info = daqp.solve(hess, q, rows, upper, lower, self._sense)
+            used += 1
+            if exitflag not in _DAQP_OK or not np.isfinite(dx).all():
+                break
+            lam = max(0.0, float(info["lam"][-1]))
+            du, ds = dx[:-1], dx[-1]
+            mu = max(rho, 2.0 * lam)
+            here = self._merit(u, slack, p, nu_prev, mask, mu)
+            alpha = 1.0
+            while (alpha > GN_MIN_STEP
+                   and self._merit(u + alpha * du, slack + alpha * ds, p, nu_prev, mask, mu)
+                   > here):
+                alpha *= 0.5
+            u = np.clip(u + alpha * du, -dnu_max, dnu_max)
+            slack = max(0.0, slack + alpha * ds)
+            step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
+        self.last_iterations = used
+        if step > GN_STEP_TOL:
+            return None
+        eta = gn.eta_only(u, p)[0]
+        z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+        cost, g = gn.check(z, p)
+        cost = float(cost[0])
+        violation = max(g[-1] - self._ubg[-1], float(np.max(self._lbz - z)),
+                        float(np.max(z - self._ubz)))
+        if violation > FEASIBILITY_TOL or not np.isfinite(cost):
+            return None
+        self._terminal_multiplier[interval] = lam
+        self.last_status[interval] = BY_GAUSS_NEWTON
+        return self._solution(interval, z, cost, eta0)
+
+    def _condensed_buffers(self, interval: int, mask: np.ndarray):
+        """Per variant: L m (nu = nu(-1) + L m u), and the condensed Hessian and constraint
+        rows (the nu box is L m; the last row, the terminal set, is filled per step)."""
+        cached = self._condensed.get(interval)
+        if cached is None:
+            nv = self.n * model.DOF
+            lm = self._cumulate * np.repeat(mask, model.DOF)[None, :]
+            hess = np.zeros((nv + 1, nv + 1))
+            hess[-1, -1] = GN_SLACK_CURVATURE
+            rows = np.zeros((nv + 1, nv + 1))
+            rows[:-1, :-1] = lm
+            cached = self._condensed[interval] = (lm, hess, rows)
+        return cached
+
+    def _merit(self, u, slack, p, nu_prev, mask, mu: float) -> float:
+        eta = self._gn.eta_only(u, p)[0]
+        cost, g = self._gn.check(self._shooting_point(u, slack, eta, p, nu_prev, mask), p)
+        return float(cost[0]) + mu * max(0.0, g[-1] - self._ubg[-1])
+
+    def _solve_ipopt(self, interval: int, p: np.ndarray, x0: np.ndarray,
+                     eta0: np.ndarray) -> OuterSolution:
+        args = {"x0": np.clip(x0, self._lbz, self._ubz), "p": p, "lbx": self._lbz,
+                "ubx": self._ubz, "lbg": self._lbg, "ubg": self._ubg}
         warm = self._warm.get(interval)
         solver = self._cold
         if warm is not None:
-            args["lam_x0"], args["lam_g0"] = warm[1], warm[2]
+            args["lam_x0"], args["lam_g0"] = warm
             solver = self._warm_solver
         try:
             sol = solver(**args)
-            self.last_status = solver.stats()["return_status"]
-            self.last_iterations = solver.stats()["iter_count"]
+            status = solver.stats()["return_status"]
+            self.last_iterations += solver.stats()["iter_count"]
         except RuntimeError as err:
-            self.last_status = f"error: {err}"
-        ok = self.last_status in _OK_STATUS
-        if not ok:
+            status = f"error: {err}"
+        if status not in _OK_STATUS:
+            self.last_status[interval] = f"ipopt: {status}"
             self._warm.pop(interval, None)
-            return OuterSolution(interval, np.inf, np.empty((0, 5)), np.empty((0, 5)),
-                                 np.empty((0, 5)), ok=False)
-        x = np.asarray(sol["x"]).ravel()
-        self._warm[interval] = (x, np.asarray(sol["lam_x"]).ravel(),
+            return _failed(interval)
+        self.last_status[interval] = BY_IPOPT
+        self._warm[interval] = (np.asarray(sol["lam_x"]).ravel(),
                                 np.asarray(sol["lam_g"]).ravel())
-        eta = np.vstack([eta0, x[self._idx_eta]])
-        return OuterSolution(interval, float(sol["f"]), eta, x[self._idx_nu], x[self._idx_dnu],
-                             ok=True)
+        return self._solution(interval, np.asarray(sol["x"]).ravel(), float(sol["f"]), eta0)
 
 
 def choose_interval(costs: dict[int, float], tol_abs: float, tol_rel: float) -> int:
