@@ -377,9 +377,10 @@ class OuterNmpc:
         p = self.parameters(interval, eta0, nu0, ref, neighbours)
         self.last_iterations = 0
         if self._gn is not None:
-            sol = self._solve_gauss_newton(interval, p, x0, eta0)
+            sol, x_last = self._solve_gauss_newton(interval, p, x0, eta0)
             if sol is not None:
                 return sol
+            x0 = x_last  # ipopt starts where Gauss-Newton stopped
         return self._solve_ipopt(interval, p, x0, eta0)
 
     def _shooting_point(self, u: np.ndarray, slack: float, eta: np.ndarray,
@@ -395,9 +396,9 @@ class OuterNmpc:
         return z
 
     def _solve_gauss_newton(self, interval: int, p: np.ndarray, x0: np.ndarray,
-                            eta0: np.ndarray) -> OuterSolution | None:
-        """Condensed Gauss-Newton SQP from x0's moves; None if it has not converged after
-        GN_MAX_ITERATIONS (ipopt takes over).
+                            eta0: np.ndarray) -> tuple[OuterSolution | None, np.ndarray]:
+        """Condensed Gauss-Newton SQP from x0's moves: (the solution, or None if it has not
+        converged after GN_MAX_ITERATIONS and ipopt takes over; the last iterate).
 
         Each step solves, with daqp, the QP in (du, dslack) of the problem linearised at u:
 
@@ -463,19 +464,19 @@ class OuterNmpc:
             slack = max(0.0, slack + alpha * ds)
             step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
         self.last_iterations = used
-        if step > GN_STEP_TOL:
-            return None
         eta = gn.eta_only(u, p)[0]
         z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+        if step > GN_STEP_TOL or not np.isfinite(z).all():
+            return None, z if np.isfinite(z).all() else x0
         cost, g = gn.check(z, p)
         cost = float(cost[0])
         violation = max(g[-1] - self._ubg[-1], float(np.max(self._lbz - z)),
                         float(np.max(z - self._ubz)))
         if violation > FEASIBILITY_TOL or not np.isfinite(cost):
-            return None
+            return None, z
         self._terminal_multiplier[interval] = lam
         self.last_status[interval] = BY_GAUSS_NEWTON
-        return self._solution(interval, z, cost, eta0)
+        return self._solution(interval, z, cost, eta0), z
 
     def _condensed_buffers(self, interval: int, mask: np.ndarray):
         """Per variant: L m (nu = nu(-1) + L m u), and the condensed Hessian and constraint
