@@ -107,6 +107,21 @@ def kinematics(eta, nu, xp: ModuleType = math) -> list:
     ]
 
 
+def body_velocity(eta, rates, xp: ModuleType = math) -> list:
+    """nu = J(eta)^-1 eta' (the inverse of :func:`kinematics`): J = blockdiag(R, 1, 1/cos theta)
+    with R orthonormal, so nu = [R' (x', y', z'); theta'; psi' cos theta]."""
+    ct, st = xp.cos(eta[THETA]), xp.sin(eta[THETA])
+    cp, sp = xp.cos(eta[PSI]), xp.sin(eta[PSI])
+    dx, dy, dz = rates[X], rates[Y], rates[Z]
+    return [
+        ct * cp * dx + ct * sp * dy - st * dz,
+        -sp * dx + cp * dy,
+        st * cp * dx + st * sp * dy + ct * dz,
+        rates[THETA],
+        ct * rates[PSI],
+    ]
+
+
 def coriolis_damping(nu, params: VehicleParams, xp: ModuleType = math) -> list:
     """(C(nu) + D(nu)) nu in the body frame (N, N m).
 
@@ -197,11 +212,15 @@ def coriolis_matrix(nu: np.ndarray, params: VehicleParams) -> np.ndarray:
     return c
 
 
-def derivative(state: np.ndarray, tau: np.ndarray, params: VehicleParams,
-               tau_d: np.ndarray | None = None) -> np.ndarray:
-    """d/dt [eta; nu] of the continuous model (paper eq. 1) with an additive body force tau_d."""
+def derivative(state, tau, params: VehicleParams, tau_d=None) -> list:
+    """d/dt [eta; nu] of the continuous model (paper eq. 1) with an additive body force tau_d,
+    on sequences of floats."""
     eta, nu = state[:DOF], state[DOF:]
-    return np.array(kinematics(eta, nu) + kinetics(nu, tau, params, tau_d))
+    return kinematics(eta, nu) + kinetics(nu, tau, params, tau_d)
+
+
+def _floats(v) -> list | None:
+    return None if v is None else np.asarray(v, dtype=float).tolist()
 
 
 def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: float,
@@ -209,19 +228,33 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
     """Integrates [eta; nu] over ``dt`` seconds with ``substeps`` classical RK4 steps.
 
     ``tau`` is held constant (zero-order hold). ``tau_d`` is either None, a constant body force,
-    or a callable ``tau_d(t, state) -> array`` of time since the start of the step (s).
+    or a callable ``tau_d(t, state) -> array`` of time since the start of the step (s), called
+    with the state as a list of floats. The stages run on Python floats: with numpy's call
+    overhead on 10-vectors they cost twice as much.
     """
     h = dt / substeps
-    x = np.asarray(state, dtype=float)
-    force = tau_d if callable(tau_d) else (lambda _t, _x: tau_d)
+    x = _floats(state)
+    tau = _floats(tau)
+    if callable(tau_d):
+        def force(t, y):
+            return _floats(tau_d(t, y))
+    else:
+        constant = _floats(tau_d)
+
+        def force(_t, _y):
+            return constant
+    idx = range(2 * DOF)
     for n in range(substeps):
         t = n * h
         k1 = derivative(x, tau, params, force(t, x))
-        k2 = derivative(x + 0.5 * h * k1, tau, params, force(t + 0.5 * h, x + 0.5 * h * k1))
-        k3 = derivative(x + 0.5 * h * k2, tau, params, force(t + 0.5 * h, x + 0.5 * h * k2))
-        k4 = derivative(x + h * k3, tau, params, force(t + h, x + h * k3))
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+        x2 = [x[i] + 0.5 * h * k1[i] for i in idx]
+        k2 = derivative(x2, tau, params, force(t + 0.5 * h, x2))
+        x3 = [x[i] + 0.5 * h * k2[i] for i in idx]
+        k3 = derivative(x3, tau, params, force(t + 0.5 * h, x3))
+        x4 = [x[i] + h * k3[i] for i in idx]
+        k4 = derivative(x4, tau, params, force(t + h, x4))
+        x = [x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in idx]
+    return np.array(x)
 
 
 def euler_eta(eta, nu, dt: float, xp: ModuleType = math) -> list:

@@ -42,7 +42,7 @@ class Feso:
         self.a1 = config.a1
         self.a2 = 2.0 * config.a1 - 1.0  # paper eq. 13: a2 = 2 a1 - 1
         self.a3 = 3.0 * config.a1 - 2.0  # a3 = 3 a1 - 2
-        self._minv = 1.0 / np.asarray(params.mass)
+        self._minv_list = [1.0 / m for m in params.mass]
         self.eta_hat = np.zeros(model.DOF)
         self.omega_hat = np.zeros(model.DOF)
         self.x_hat = np.zeros(model.DOF)
@@ -76,15 +76,21 @@ class Feso:
         corr_eta = -c.b1 * (sig1 + e1)
         corr_omega = -c.b2 * (sig(e1, self.a2) + sig1)
         corr_x = -c.b3 * (sig(e1, self.a3) + sig1)
+        # The sub-steps on Python floats (the model's scalar formulas): ten of them per period,
+        # every period, in every vehicle, and numpy's call overhead on 5-vectors dominated.
+        eta_h, omega_h, x_h = (v.tolist() for v in (self.eta_hat, self.omega_hat, self.x_hat))
+        c_eta, c_omega, c_x = corr_eta.tolist(), corr_omega.tolist(), corr_x.tolist()
+        force, minv, dofs = tau.tolist(), self._minv_list, range(model.DOF)
         for _ in range(c.substeps):
-            j = model.rotation(self.eta_hat)
-            nu_hat = model.rotation_inverse(self.eta_hat) @ self.omega_hat
-            h_nu = np.array(model.coriolis_damping(nu_hat, self.params))
-            d_eta = self.omega_hat + corr_eta
-            d_omega = self.x_hat + j @ (self._minv * (tau - h_nu)) + corr_omega
-            self.eta_hat = self.eta_hat + h * d_eta
-            self.omega_hat = self.omega_hat + h * d_omega
-            self.x_hat = self.x_hat + h * corr_x
+            nu_h = model.body_velocity(eta_h, omega_h)
+            h_nu = model.coriolis_damping(nu_h, self.params)
+            rate = model.kinematics(eta_h, [minv[k] * (force[k] - h_nu[k]) for k in dofs])
+            eta_h, omega_h, x_h = (
+                [eta_h[k] + h * (omega_h[k] + c_eta[k]) for k in dofs],
+                [omega_h[k] + h * (x_h[k] + rate[k] + c_omega[k]) for k in dofs],
+                [x_h[k] + h * c_x[k] for k in dofs])
+        self.eta_hat, self.omega_hat, self.x_hat = (np.array(eta_h), np.array(omega_h),
+                                                    np.array(x_h))
         self._e1 = self.eta_hat - np.asarray(eta, dtype=float)
 
     def body_disturbance(self) -> np.ndarray:
