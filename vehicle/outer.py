@@ -60,6 +60,9 @@ THETA_PENALTY = 1e3
 #: GN_STEP_TOL; after GN_MAX_ITERATIONS the variant goes to ipopt.
 GN_STEP_TOL = 1e-5
 GN_MAX_ITERATIONS = 4
+#: A relaxed QP step (without the nu box) is taken if it leaves nu inside the box to this
+#: accuracy (daqp's primal tolerance), else the QP is solved with the box.
+NU_BOX_SLACK = 1e-9
 #: Smallest step length of the backtracking line search.
 GN_MIN_STEP = 1.0 / 64
 #: A converged plan must satisfy the dynamics and the bounds of eq. 19 to this accuracy.
@@ -303,6 +306,9 @@ class OuterNmpc:
         self._nu_max = np.tile(np.asarray(self.config.nu_max, dtype=float), n)
         self._dnu_max = np.tile(np.asarray(self.config.dnu_max, dtype=float), n)
         self._sense = np.zeros(2 * n * dof + 2, dtype=np.int32)  # all inequalities
+        #: The QP without the nu box: the terminal row, and the simple bounds with its bound.
+        self._relaxed_rows = np.array([n * dof])
+        self._relaxed_bounds = np.r_[np.arange(n * dof + 1), 2 * n * dof + 1]
         return _GaussNewton(rollout, eta_only, data, check)
 
     # --- parameters and guesses --------------------------------------------------------------
@@ -447,7 +453,15 @@ class OuterNmpc:
             upper[nv], lower[nv] = np.inf, -slack
             upper[nv + 1:-1], lower[nv + 1:-1] = nu_max - nu_now, -nu_max - nu_now
             upper[-1], lower[-1] = self._ubg[-1] - t_val[0], -np.inf
-            dx, _, exitflag, info = daqp.solve(hess, q, rows, upper, lower, self._sense)
+            # First without the nu box (rarely active): if the relaxed step stays inside it, it
+            # is the step of the whole QP (convex); else the QP is solved again with it.
+            keep = self._relaxed_rows
+            dx, _, exitflag, info = daqp.solve(hess, q, rows[keep], upper[self._relaxed_bounds],
+                                               lower[self._relaxed_bounds],
+                                               self._sense[self._relaxed_bounds])
+            nu_step = nu_now + lm @ dx[:-1] if exitflag in _DAQP_OK else None
+            if nu_step is None or np.any(np.abs(nu_step) > nu_max + NU_BOX_SLACK):
+                dx, _, exitflag, info = daqp.solve(hess, q, rows, upper, lower, self._sense)
             used += 1
             if exitflag not in _DAQP_OK or not np.isfinite(dx).all():
                 break
