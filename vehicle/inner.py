@@ -82,7 +82,11 @@ class InnerRmpc:
         self._nu_max = np.tile(np.asarray(config.nu_max), n)
         self._sense = np.zeros(2 * n * dof, dtype=np.int32)  # all inequalities
         s, m = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        self._lag = s - m
+        # Block (s, m) of Gamma is A^(s-m) B below the diagonal, 0 above (s - m < 0).
+        self._lag_index = np.clip(s - m, 0, n - 1)
+        self._lag_mask = (s - m >= 0)[:, :, None, None]
+        self._r_diag = np.diag(self._r)
+        self._tau_max = np.tile(np.asarray(config.tau_max, dtype=float), n)
         #: Q2 on nu(1..N-1) and P2 on nu(N); Q2' per neighbour (eq. 21).
         self._w_ref = np.tile(np.asarray(config.q2, dtype=float), (n, 1))
         self._w_ref[-1] = config.p2
@@ -104,9 +108,8 @@ class InnerRmpc:
         for k in range(n):
             powers[k + 1] = a @ powers[k]
         ab = powers[:n] @ b                               # A^k B, k = 0..N-1
-        lag = self._lag                                   # s - m, block row s, column m
-        gamma = (ab[np.clip(lag, 0, n - 1)] * (lag >= 0)[:, :, None, None])
-        gamma = gamma.transpose(0, 2, 1, 3).reshape(n * dof, n * dof)
+        gamma = (ab[self._lag_index] * self._lag_mask).transpose(0, 2, 1, 3).reshape(
+            n * dof, n * dof)
         free = (powers[1:] @ np.asarray(nu_bar, dtype=float)
                 + np.cumsum(powers[:n] @ aff, axis=0)).ravel()
         # Weights and targets per predicted nu(s+1), s = 0..N-1 (the last one is terminal).
@@ -118,13 +121,12 @@ class InnerRmpc:
                 targets[:-1] += self._w_nb * nb[1:n]
         weight = weight.ravel()
         gw = gamma.T * weight
-        hess = 2.0 * (gw @ gamma + np.diag(self._r))
+        hess = 2.0 * (gw @ gamma + self._r_diag)
         grad = 2.0 * (gw @ free - gamma.T @ targets.ravel())
         comp = np.tile(compensation, n)
-        tau_max = np.tile(np.asarray(self.config.tau_max), n)
         # daqp: the first N*5 bounds are simple bounds on tau, the rest rows of Gamma (nu box).
-        upper = np.concatenate([tau_max - comp, self._nu_max - free])
-        lower = np.concatenate([-tau_max - comp, -self._nu_max - free])
+        upper = np.concatenate([self._tau_max - comp, self._nu_max - free])
+        lower = np.concatenate([-self._tau_max - comp, -self._nu_max - free])
         x, _, exitflag, _ = daqp.solve(hess, grad, gamma, upper, lower, self._sense)
         ok = exitflag in _DAQP_OK
         tau = np.asarray(x, dtype=float).reshape(n, dof)
