@@ -43,7 +43,8 @@ class SummaryBuilder:
         self.deadline_misses = {i: 0 for i in self.ids}
         self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
         self.rejected = 0
-        #: CPU seconds used, per process ("ocean", "vehicle-1", ..., "supervisor").
+        #: CPU seconds used, per process ("ocean", "vehicle-1", ..., "supervisor"; a restarted
+        #: vehicle: its incarnation that used the most, as each reports its own).
         self.cpu_s: dict[str, float] = {}
         self._outer_ms: list[float] = []
         self._inner_ms: list[float] = []

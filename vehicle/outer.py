@@ -26,18 +26,21 @@ Choices where the paper is open (README "Choices"):
 
 One problem, two solvers (``controller.solver``):
 
-- ``"gauss-newton"`` (default): Gauss-Newton SQP on the residual form of the cost, multiple
-  shooting, each QP solved by hpipm's Riccati-based interior point method over the stage
-  structure, from the shifted previous plan, with a backtracking line search on an exact L1
-  merit function, until the step is below GN_STEP_TOL. A variant that has not converged after
-  GN_MAX_ITERATIONS (a transient in which the soft terminal set is active: Gauss-Newton
-  linearises its quadratic constraint and converges slowly there) is solved by ipopt instead.
-  Every decision counts iterations, never time, so a run stays a pure function of its inputs;
+- ``"gauss-newton"`` (default): Gauss-Newton SQP on the residual form of the cost, condensed
+  onto the moves u and the slack (eta(u) by single shooting through f1), each QP (76
+  variables) solved by the dense active-set solver daqp; from the shifted previous plan, with a
+  backtracking line search on an exact L1 merit function, until the step is below GN_STEP_TOL.
+  A variant that has not converged after GN_MAX_ITERATIONS (a transient in which the soft
+  terminal set is active: Gauss-Newton linearises its quadratic constraint and converges slowly
+  there) is solved by ipopt instead, from the last iterate. Every decision counts iterations,
+  never time, so a run stays a pure function of its inputs;
 - ``"ipopt"``: the exact-Hessian interior point reference for every variant.
 
-Variables in hpipm's stage order: X_0 is empty (eta(0) and nu(-1) are parameters), U_s = u_s (5)
-and X_s = [eta(s); nu(s-1)] (10) for s = 1..N; the slack is a sixth move of U_{N-1} carried
-into X_N (hpipm takes no move at the last stage). Nothing here imports zenoh or rerun.
+The problem is defined once, in multiple-shooting variables, in stage order: U_s = u_s (5) and
+X_s = [eta(s); nu(s-1)] (10) for s = 1..N (eta(0) and nu(-1) are parameters); the slack is a
+sixth move of U_{N-1} carried into X_N. ipopt solves it as it is; Gauss-Newton evaluates its
+cost, gradient and diagonal Hessian at the shooting point of its moves and condenses them by
+the chain rule. Nothing here imports zenoh or rerun.
 """
 
 from __future__ import annotations
