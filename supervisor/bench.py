@@ -1,11 +1,12 @@
 """``python -m supervisor bench``: how fast a scenario runs, in-process and through the processes.
 
-Runs ``supervisor up`` twice in this session, back to back and with the recording on (the
-machine's speed drifts, so only numbers from one session compare): ``--in-process``, then the
-processes over Zenoh. It prints one table (wall time, x real time, the processes/in-process
-ratio, CPU seconds per role, outer solve per trigger and inner solve per step, median and p95,
-broadcasts and max error, whether both runs gave the same trajectory) and writes ``bench.json``
-in ``--out``. It is a benchmark command, never a timed test.
+Runs ``supervisor up`` three times in this session, back to back and with the recording on
+(the machine's speed drifts, so only numbers from one session compare): ``--in-process``, the
+processes over Zenoh, and ``--in-process --solver ipopt`` (the exact reference of the outer
+NMPC). It prints one table (wall time, x real time, the processes/in-process ratio, CPU seconds
+per role, outer solve per trigger and inner solve per step, median and p95, broadcasts and max
+error, whether the first two gave the same trajectory, and the default solver against ipopt)
+and writes ``bench.json`` in ``--out``. It is a benchmark command, never a timed test.
 """
 
 from __future__ import annotations
@@ -19,18 +20,18 @@ from pathlib import Path
 
 from uuvsim import node
 
-MODES = ("in-process", "processes")
+#: The runs: name -> extra ``supervisor up`` arguments.
+MODES = {"in-process": ["--in-process"], "processes": [],
+         "in-process-ipopt": ["--in-process", "--solver", "ipopt"]}
 
 
 def run_mode(mode: str, scenario: str, out: Path, duration_s: float | None) -> dict:
     """One ``supervisor up`` run; its summary with the wall time seen from outside."""
     folder = out / mode
     cmd = [sys.executable, "-m", "supervisor", "up", "--scenario", scenario, "--out",
-           str(folder)]
+           str(folder), *MODES[mode]]
     if duration_s is not None:
         cmd += ["--duration", str(duration_s)]
-    if mode == "in-process":
-        cmd.append("--in-process")
     start = time.perf_counter()
     done = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True)
@@ -64,18 +65,27 @@ def table(results: dict[str, dict]) -> str:
         errors = [f["max_error_after_30s_m"] for f in followers
                   if f["max_error_after_30s_m"] is not None]
         roles = ", ".join(f"{k} {v:.1f}" for k, v in _roles(s["cpu_s"]).items())
+        error = f"{max(errors):.4f} m" if errors else "- (the run ends before 30 s)"
         rows.append(
-            f"{mode:10}  wall {r['wall_s']:7.1f} s  x{sim_s / r['wall_s']:6.1f} real time  "
+            f"{mode:16}  wall {r['wall_s']:7.1f} s  x{sim_s / r['wall_s']:6.1f} real time  "
             f"outer/trigger median {outer.get('median', float('nan')):.2f} ms "
             f"p95 {outer.get('p95', float('nan')):.2f}  inner/step median "
             f"{inner.get('median', float('nan')):.3f} ms p95 {inner.get('p95', float('nan')):.3f}"
-            f"\n{'':10}  broadcasts {min(broadcasts)}-{max(broadcasts)}  max error after 30 s "
-            f"{max(errors, default=float('nan')):.4f} m  CPU s: {roles}")
+            f"\n{'':16}  broadcasts {min(broadcasts)}-{max(broadcasts)}  max error after 30 s "
+            f"{error}  CPU s: {roles}")
     a, b = results["processes"], results["in-process"]
     same = a["summary"]["trajectory_sha256"] == b["summary"]["trajectory_sha256"]
     rows.append(f"processes / in-process wall: {a['wall_s'] / b['wall_s']:.2f}; "
                 f"same trajectory: {same}")
+    ref = results["in-process-ipopt"]
+    rows.append(f"in-process, default solver / ipopt: wall {b['wall_s'] / ref['wall_s']:.2f}, "
+                f"outer median {_outer_median(b) / _outer_median(ref):.2f}")
     return "\n".join(rows)
+
+
+def _outer_median(run: dict) -> float:
+    outer = run["summary"]["solve_ms"]["outer_per_trigger"]
+    return outer["median"] if outer else float("nan")
 
 
 def main(argv=None) -> None:

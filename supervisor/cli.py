@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--out", type=Path, help="run folder (default runs/<time>-<scenario>/)")
     up.add_argument("--seed", type=int, help="override the scenario's seed")
     up.add_argument("--duration", type=_positive(float), help="cut the scenario short (s)")
+    up.add_argument("--solver", choices=scenario.SOLVERS,
+                    help="outer NMPC solver, overriding the scenario's controller.solver "
+                         "(ipopt: the exact reference)")
     up.add_argument("--in-process", action="store_true",
                     help="reference runner: same cores, one process, no Zenoh")
     up.add_argument("--connect", help="use an existing Zenoh router at this endpoint")
@@ -74,7 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     try:
         path = scenario.resolve(args.scenario)
-        sc = scenario.with_overrides(scenario.load(str(path)), args.seed, args.duration)
+        sc = scenario.with_overrides(scenario.load(str(path)), args.seed, args.duration,
+                                     args.solver)
     except scenario.ScenarioError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     out_dir = args.out or launcher.default_out_dir(sc)

@@ -11,7 +11,7 @@ def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
                            "--duration", "10", "--out", str(out)], capture_output=True,
                           text=True, stdin=subprocess.DEVNULL, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "same trajectory: True" in done.stdout
+    assert "same trajectory: True" in done.stdout and "default solver / ipopt" in done.stdout
     bench = json.loads((out / "bench.json").read_text())
     ip, procs = bench["in-process"]["summary"], bench["processes"]["summary"]
     assert ip["trajectory_sha256"] == procs["trajectory_sha256"]
@@ -24,6 +24,10 @@ def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
                                    *(f"vehicle-{i}" for i in procs["followers"])}
     assert all(v > 0 for v in procs["cpu_s"].values())
     assert bench["ratio"] > 0
+    # The reference run used ipopt alone: every outer solve, and the same fleet.
+    ref = bench["in-process-ipopt"]["summary"]
+    assert ref["followers"].keys() == ip["followers"].keys()
+    assert ref["solve_ms"]["outer_per_trigger"]["n"] > 0
 
 
 def test_bench_refuses_a_used_folder(tmp_path):

@@ -43,6 +43,8 @@ def parser(role: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="cut the scenario short (s)")
+    p.add_argument("--solver", choices=scenario.SOLVERS,
+                   help="override the scenario's outer NMPC solver (controller.solver)")
     p.add_argument("--deadline", type=float, default=DEFAULT_DEADLINE_S,
                    help="wall-clock deadline of every wait (s)")
     p.add_argument("--start-step", type=int, default=0, help=argparse.SUPPRESS)
@@ -62,7 +64,8 @@ def _run_id(text: str) -> str:
 def load_scenario(args: argparse.Namespace, p: argparse.ArgumentParser) -> scenario.Scenario:
     """The scenario with overrides; a bad one ends the process with one line and status 2."""
     try:
-        return scenario.with_overrides(scenario.load(args.scenario), args.seed, args.duration)
+        return scenario.with_overrides(scenario.load(args.scenario), args.seed, args.duration,
+                                       args.solver)
     except scenario.ScenarioError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
 

@@ -27,6 +27,11 @@ LEADER_ID = 0
 JOINT_TOLERANCE_M = 1e-6
 
 
+#: The outer NMPC solvers (``controller.solver``, ``--solver``).
+Solver = Literal["gauss-newton", "ipopt"]
+SOLVERS: tuple[str, ...] = typing.get_args(Solver)
+
+
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message names the file and the key."""
 
@@ -87,9 +92,9 @@ class ControllerConfig:
     trigger_tolerance_abs: float
     trigger_tolerance_rel: float
     auxiliary_law: bool = True
-    #: Outer NMPC solver: Gauss-Newton SQP with hpipm (ipopt where it does not converge), or
-    #: ipopt alone (the exact reference). See vehicle.outer.
-    solver: Literal["gauss-newton", "ipopt"] = "gauss-newton"
+    #: Outer NMPC solver: Gauss-Newton SQP (ipopt where it does not converge), or ipopt alone
+    #: (the exact reference). See vehicle.outer.
+    solver: Solver = "gauss-newton"
     feso: FesoConfig = field(default_factory=FesoConfig)
 
     def check(self, where: str) -> None:
@@ -494,9 +499,14 @@ def load(name_or_path: str) -> Scenario:
 
 
 def with_overrides(scenario: Scenario, seed: int | None = None,
-                   duration_s: float | None = None) -> Scenario:
-    """The scenario with the command line's --seed and --duration applied, and checked."""
+                   duration_s: float | None = None, solver: str | None = None) -> Scenario:
+    """The scenario with the command line's --seed, --duration and --solver applied, and
+    checked."""
     changes = {}
+    if solver is not None:
+        if solver not in SOLVERS:
+            raise ScenarioError(f"--solver {solver}: must be one of {list(SOLVERS)}")
+        changes["controller"] = dataclasses.replace(scenario.controller, solver=solver)
     if seed is not None:
         changes["seed"] = seed
     if duration_s is not None:

@@ -52,7 +52,7 @@ import daqp
 import numpy as np
 
 from uuvsim import model
-from uuvsim.scenario import ControllerConfig
+from uuvsim.scenario import SOLVERS, ControllerConfig
 
 #: Pitch bound of the prediction (rad), kept away from J(eta)'s singularity at pi/2. It is soft
 #: (squared-hinge penalty THETA_PENALTY): a vehicle restarted after it drifted with no thrust
@@ -76,7 +76,8 @@ GN_REGULARISATION = 1e-9
 GN_SLACK_CURVATURE = 1e-6
 #: daqp's exit flags of a solved problem (1: optimal, 2: optimal with soft constraints).
 _DAQP_OK = (1, 2)
-#: ipopt from a cold start (no multipliers yet) ...
+#: ipopt from a cold start (no multipliers yet) ... Iteration limits only: a limit in CPU
+#: seconds would make a result depend on the machine's speed.
 _IPOPT_COLD = {
     "expand": True,
     "print_time": False,
@@ -86,7 +87,6 @@ _IPOPT_COLD = {
     "ipopt.acceptable_tol": 1e-5,
     "ipopt.acceptable_iter": 3,
     "ipopt.max_iter": 300,
-    "ipopt.max_cpu_time": 1.0,
     "ipopt.nlp_scaling_method": "none",
 }
 #: ... and warm-started from the previous solution of the same variant (solvers.md).
@@ -101,9 +101,8 @@ _IPOPT_WARM = {
     "ipopt.warm_start_slack_bound_push": 1e-6,
 }
 _OK_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
-#: last_status values of a solved variant, and the values of ``controller.solver``.
-BY_GAUSS_NEWTON, BY_IPOPT = "gauss-newton", "ipopt"
-SOLVERS = (BY_GAUSS_NEWTON, BY_IPOPT)
+#: last_status values of a solved variant (the names of the solvers, uuvsim.scenario.SOLVERS).
+BY_GAUSS_NEWTON, BY_IPOPT = SOLVERS
 
 
 @dataclass(frozen=True)
