@@ -159,6 +159,22 @@ class _GaussNewton:
         self.check = _Buffered(check)
 
 
+@dataclass(frozen=True)
+class _ShootingPoint:
+    """A Gauss-Newton iterate: its moves, slack, shooting point z, cost, constraint values g
+    and terminal-set violation (what the exact L1 merit function cost + mu * violation needs)."""
+
+    u: np.ndarray
+    slack: float
+    z: np.ndarray
+    cost: float
+    g: np.ndarray
+    violation: float
+
+    def merit(self, mu: float) -> float:
+        return self.cost + mu * self.violation
+
+
 class OuterNmpc:
     """P_{i,1} for one vehicle with ``n_neighbours`` follower neighbour slots."""
 
@@ -426,9 +442,10 @@ class OuterNmpc:
         lm, hess, rows = self._condensed_buffers(interval, mask)
         nu_max, dnu_max = self._nu_max, self._dnu_max
         u = np.clip(x0[self._idx_u].ravel(), -dnu_max, dnu_max)
-        eta = gn.eta_only(u, p)[0]
-        _, g = gn.check(self._shooting_point(u, 0.0, eta, p, nu_prev, mask), p)
-        slack = max(0.0, g[-1] - self._ubg[-1])          # start inside Omega + slack
+        point = self._point(u, 0.0, p, nu_prev, mask)
+        slack = max(0.0, point.g[-1] - self._ubg[-1])    # start inside Omega + slack
+        if slack > 0:
+            point = self._point(u, slack, p, nu_prev, mask)
         lam = self._terminal_multiplier.get(interval, 0.0)
         rho = self.config.terminal_slack_weight
         diagonal = np.arange(nv)
@@ -437,9 +454,9 @@ class OuterNmpc:
         lower = np.empty(2 * nv + 2)
         step, used = np.inf, 0
         while used < GN_MAX_ITERATIONS and step > GN_STEP_TOL:
-            eta, jac = gn.rollout(u, p)
+            _, jac = gn.rollout(u, p)
             big_g = jac.reshape((nv, nv), order="F")
-            z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+            z = point.z
             h_u, h_eta, h_nu, g_u, g_eta, g_nu, g_s, a_u, a_eta, a_nu, a_s, t_val = gn.data(
                 z, p, lam)
             hess[:-1, :-1] = big_g.T @ (h_eta[:, None] * big_g)
@@ -470,22 +487,20 @@ class OuterNmpc:
             lam = max(0.0, float(info["lam"][-1]))
             du, ds = dx[:-1], dx[-1]
             mu = max(rho, 2.0 * lam)
-            here = self._merit(u, slack, p, nu_prev, mask, mu)
+            here = point.merit(mu)
             alpha = 1.0
-            while (alpha > GN_MIN_STEP
-                   and self._merit(u + alpha * du, slack + alpha * ds, p, nu_prev, mask, mu)
-                   > here):
+            while True:
+                trial = self._point(np.clip(u + alpha * du, -dnu_max, dnu_max),
+                                    max(0.0, slack + alpha * ds), p, nu_prev, mask)
+                if alpha <= GN_MIN_STEP or trial.merit(mu) <= here:
+                    break
                 alpha *= 0.5
-            u = np.clip(u + alpha * du, -dnu_max, dnu_max)
-            slack = max(0.0, slack + alpha * ds)
+            point, u, slack = trial, trial.u, trial.slack
             step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
         self.last_iterations = used
-        eta = gn.eta_only(u, p)[0]
-        z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+        z, g, cost = point.z, point.g, point.cost
         if step > GN_STEP_TOL or not np.isfinite(z).all():
             return None, z if np.isfinite(z).all() else x0
-        cost, g = gn.check(z, p)
-        cost = float(cost[0])
         violation = max(g[-1] - self._ubg[-1], float(np.max(self._lbz - z)),
                         float(np.max(z - self._ubz)))
         if violation > FEASIBILITY_TOL or not np.isfinite(cost):
@@ -508,10 +523,13 @@ class OuterNmpc:
             cached = self._condensed[interval] = (lm, hess, rows)
         return cached
 
-    def _merit(self, u, slack, p, nu_prev, mask, mu: float) -> float:
+    def _point(self, u, slack: float, p, nu_prev, mask) -> _ShootingPoint:
+        """The moves u and the slack as a multiple-shooting point, with its cost and g."""
         eta = self._gn.eta_only(u, p)[0]
-        cost, g = self._gn.check(self._shooting_point(u, slack, eta, p, nu_prev, mask), p)
-        return float(cost[0]) + mu * max(0.0, g[-1] - self._ubg[-1])
+        z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+        cost, g = self._gn.check(z, p)
+        return _ShootingPoint(u, slack, z, float(cost[0]), g.copy(),
+                              max(0.0, g[-1] - self._ubg[-1]))
 
     def _solve_ipopt(self, interval: int, p: np.ndarray, x0: np.ndarray,
                      eta0: np.ndarray) -> OuterSolution:
