@@ -27,16 +27,14 @@ Nothing here imports zenoh or rerun.
 
 from __future__ import annotations
 
-import daqp
 import numpy as np
 
 from uuvsim import model
 from uuvsim.scenario import ControllerConfig
+from vehicle import qp
 
 #: Share of tau_max the disturbance compensation may take, so the QP keeps some authority.
 COMPENSATION_SHARE = 0.8
-#: daqp's exit flags of a solved problem (1: optimal, 2: optimal with soft constraints).
-_DAQP_OK = (1, 2)
 
 
 def dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
@@ -127,7 +125,6 @@ class InnerRmpc:
         # daqp: the first N*5 bounds are simple bounds on tau, the rest rows of Gamma (nu box).
         upper = np.concatenate([self._tau_max - comp, self._nu_max - free])
         lower = np.concatenate([-self._tau_max - comp, -self._nu_max - free])
-        x, _, exitflag, _ = daqp.solve(hess, grad, gamma, upper, lower, self._sense)
-        ok = exitflag in _DAQP_OK
-        tau = np.asarray(x, dtype=float).reshape(n, dof)
+        x, ok, _ = qp.solve(hess, grad, gamma, upper, lower, self._sense)
+        tau = x.reshape(n, dof)
         return tau, ok

@@ -48,11 +48,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import daqp
 import numpy as np
 
 from uuvsim import model
 from uuvsim.scenario import SOLVERS, ControllerConfig
+from vehicle import qp
 
 #: Pitch bound of the prediction (rad), kept away from J(eta)'s singularity at pi/2. It is soft
 #: (squared-hinge penalty THETA_PENALTY): a vehicle restarted after it drifted with no thrust
@@ -74,8 +74,7 @@ FEASIBILITY_TOL = 1e-6
 #: daqp needs a positive definite Hessian, and the slack ends on a bound or the terminal row).
 GN_REGULARISATION = 1e-9
 GN_SLACK_CURVATURE = 1e-6
-#: daqp's exit flags of a solved problem (1: optimal, 2: optimal with soft constraints).
-_DAQP_OK = (1, 2)
+
 #: ipopt from a cold start (no multipliers yet) ... Iteration limits only: a limit in CPU
 #: seconds would make a result depend on the machine's speed.
 _IPOPT_COLD = {
@@ -475,16 +474,16 @@ class OuterNmpc:
             # First without the nu box (rarely active): if the relaxed step stays inside it, it
             # is the step of the whole QP (convex); else the QP is solved again with it.
             keep = self._relaxed_rows
-            dx, _, exitflag, info = daqp.solve(hess, q, rows[keep], upper[self._relaxed_bounds],
+            dx, solved, multipliers = qp.solve(hess, q, rows[keep], upper[self._relaxed_bounds],
                                                lower[self._relaxed_bounds],
                                                self._sense[self._relaxed_bounds])
-            nu_step = nu_now + lm @ dx[:-1] if exitflag in _DAQP_OK else None
+            nu_step = nu_now + lm @ dx[:-1] if solved else None
             if nu_step is None or np.any(np.abs(nu_step) > nu_max + NU_BOX_SLACK):
-                dx, _, exitflag, info = daqp.solve(hess, q, rows, upper, lower, self._sense)
+                dx, solved, multipliers = qp.solve(hess, q, rows, upper, lower, self._sense)
             used += 1
-            if exitflag not in _DAQP_OK or not np.isfinite(dx).all():
+            if not solved or not np.isfinite(dx).all():
                 break
-            lam = max(0.0, float(info["lam"][-1]))
+            lam = max(0.0, float(multipliers[-1]))
             du, ds = dx[:-1], dx[-1]
             mu = max(rho, 2.0 * lam)
             here = point.merit(mu)
