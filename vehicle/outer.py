@@ -407,7 +407,7 @@ class OuterNmpc:
         return self._solve_ipopt(interval, p, x0, eta0)
 
     def _shooting_point(self, u: np.ndarray, slack: float, eta: np.ndarray,
-                        p: np.ndarray, nu_prev: np.ndarray, mask: np.ndarray) -> np.ndarray:
+                        nu_prev: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The multiple-shooting z of the moves u (its gaps closed by the rollout eta)."""
         n, dof = self.n, model.DOF
         z = np.empty(self._nz)
@@ -525,7 +525,7 @@ class OuterNmpc:
     def _point(self, u, slack: float, p, nu_prev, mask) -> _ShootingPoint:
         """The moves u and the slack as a multiple-shooting point, with its cost and g."""
         eta = self._gn.eta_only(u, p)[0]
-        z = self._shooting_point(u, slack, eta, p, nu_prev, mask)
+        z = self._shooting_point(u, slack, eta, nu_prev, mask)
         cost, g = self._gn.check(z, p)
         return _ShootingPoint(u, slack, z, float(cost[0]), g.copy(),
                               max(0.0, g[-1] - self._ubg[-1]))
