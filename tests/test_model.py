@@ -55,10 +55,11 @@ def test_rotation_by_hand():
 
 
 @given(st.floats(-1.4, 1.4), st.floats(-7.0, 7.0))
-def test_rotation_inverse_is_the_inverse(theta, psi):
+def test_body_velocity_is_the_inverse_of_kinematics(theta, psi):
     eta = np.array([1.0, -2.0, 3.0, theta, psi])
-    np.testing.assert_allclose(model.rotation_inverse(eta) @ model.rotation(eta), np.eye(5),
-                               atol=1e-12)
+    # Applied to the columns of J(eta) it gives J^-1 J = I (every body velocity is recovered).
+    columns = model.body_velocity(eta, model.rotation(eta), np)
+    np.testing.assert_allclose(np.array(columns), np.eye(5), atol=1e-12)
 
 
 def test_rotation_rate_matches_finite_differences():

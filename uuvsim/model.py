@@ -109,7 +109,8 @@ def kinematics(eta, nu, xp: ModuleType = math) -> list:
 
 def body_velocity(eta, rates, xp: ModuleType = math) -> list:
     """nu = J(eta)^-1 eta' (the inverse of :func:`kinematics`): J = blockdiag(R, 1, 1/cos theta)
-    with R orthonormal, so nu = [R' (x', y', z'); theta'; psi' cos theta]."""
+    with R orthonormal, so nu = [R' (x', y', z'); theta'; psi' cos theta]. ``rates`` may hold
+    arrays (one column per sample) with ``xp = numpy``."""
     ct, st = xp.cos(eta[THETA]), xp.sin(eta[THETA])
     cp, sp = xp.cos(eta[PSI]), xp.sin(eta[PSI])
     dx, dy, dz = rates[X], rates[Y], rates[Z]
@@ -162,20 +163,6 @@ def rotation(eta: np.ndarray) -> np.ndarray:
     out[2, :3] = (-st, 0.0, ct)
     out[3, 3] = 1.0
     out[4, 4] = 1.0 / ct
-    return out
-
-
-def rotation_inverse(eta: np.ndarray) -> np.ndarray:
-    """J(eta)^-1 (NED rates to body velocities), in closed form: J = blockdiag(R, 1, 1/cos
-    theta) with R = Rz(psi) Ry(theta) orthonormal, so J^-1 = blockdiag(R', 1, cos theta)."""
-    ct, st = math.cos(eta[THETA]), math.sin(eta[THETA])
-    cp, sp = math.cos(eta[PSI]), math.sin(eta[PSI])
-    out = np.zeros((DOF, DOF))
-    out[:3, 0] = (ct * cp, -sp, st * cp)
-    out[:3, 1] = (ct * sp, cp, st * sp)
-    out[:3, 2] = (-st, 0.0, ct)
-    out[3, 3] = 1.0
-    out[4, 4] = ct
     return out
 
 

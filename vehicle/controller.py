@@ -254,8 +254,8 @@ def in_own_frame(eta_j: np.ndarray, nu_j: np.ndarray, eta_i: np.ndarray) -> np.n
     around would be pulled to reverse at its neighbour's forward speed). We compare
     J(eta_i)^-1 J(eta_j(s)) nu_j(s), with UUV_i's current pose.
     """
-    rates = np.array(model.kinematics(eta_j.T, nu_j.T, np))   # J(eta_j(s)) nu_j(s), all s
-    return (model.rotation_inverse(eta_i) @ rates).T
+    rates = model.kinematics(eta_j.T, nu_j.T, np)   # J(eta_j(s)) nu_j(s), all s at once
+    return np.array(model.body_velocity(eta_i, rates, np)).T
 
 
 def _roll_out(eta0: np.ndarray, nu_plan: np.ndarray, dt: float) -> np.ndarray:

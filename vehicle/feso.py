@@ -57,7 +57,7 @@ class Feso:
 
     def nu_hat(self) -> np.ndarray:
         """Estimated body velocity nu_hat = J(eta_hat)^-1 omega_hat."""
-        return model.rotation_inverse(self.eta_hat) @ self.omega_hat
+        return np.array(model.body_velocity(self.eta_hat, self.omega_hat))
 
     def update(self, eta: np.ndarray, tau: np.ndarray) -> None:
         """Advances one period under the thrust ``tau`` held over it, then takes the new
@@ -97,5 +97,5 @@ class Feso:
         """The estimate as a body-frame force (N, N m): M J^-1 (X_hat - J' nu_hat)."""
         nu_hat = self.nu_hat()
         jdot_nu = model.rotation_rate(self.eta_hat, nu_hat) @ nu_hat
-        return np.asarray(self.params.mass) * (model.rotation_inverse(self.eta_hat)
-                                               @ (self.x_hat - jdot_nu))
+        return np.asarray(self.params.mass) * np.array(
+            model.body_velocity(self.eta_hat, self.x_hat - jdot_nu))
