@@ -144,15 +144,15 @@ class _Buffered:
 class _GaussNewton:
     """Condensed Gauss-Newton data of the outer problem, on the moves u and the slack.
 
-    ``rollout(u, p)`` gives eta(1..N) and its sensitivity G = d eta / d u through f1;
+    ``eta_only(u, p)`` gives eta(1..N) through f1 and ``sensitivity(u, p)`` G = d eta / d u;
     ``data(z, p, lam)`` the diagonal Gauss-Newton Hessian, the gradient, the terminal-set row
     and its value of the multiple-shooting problem at z; ``check(z, p)`` its cost and
     constraint values. The condensed QP follows by the chain rule (see OuterNmpc).
     """
 
-    def __init__(self, rollout: ca.Function, eta_only: ca.Function, data: ca.Function,
+    def __init__(self, sensitivity: ca.Function, eta_only: ca.Function, data: ca.Function,
                  check: ca.Function):
-        self.rollout = _Buffered(rollout)
+        self.sensitivity = _Buffered(sensitivity)
         self.eta_only = _Buffered(eta_only)
         self.data = _Buffered(data)
         self.check = _Buffered(check)
@@ -253,7 +253,7 @@ class OuterNmpc:
         p = ca.vertcat(eta0, nu_prev, ca.vec(ref), *[ca.vec(b) for b in nbs], active, weights,
                        mask)
         cost = ca.sumsqr(r) + c.terminal_slack_weight * slack
-        # Rows in hpipm's order: each stage's gaps, then the terminal set at the last stage.
+        # Each stage's gaps, then the terminal set (the last row).
         g = ca.vertcat(*defects, terminal - slack)
         self._nz, self._np, self._ng = z.numel(), p.numel(), g.numel()
         self._idx_u = np.array(idx_u)
@@ -278,12 +278,14 @@ class OuterNmpc:
             self._gn = self._build_gauss_newton(z, p, r, cost, g, slack, (eta0, nu_prev, mask))
 
     def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> _GaussNewton:
-        """The functions of the condensed Gauss-Newton step (see :meth:`_gauss_newton_step`).
+        """The functions of the condensed Gauss-Newton step (see :meth:`_solve_gauss_newton`).
 
         The Gauss-Newton Hessian 2 Jr'Jr of the multiple-shooting problem is diagonal (every
         residual of eq. 18 depends on one variable), and so is the curvature of the terminal
         set, lam_t d2T (its multiplier from the previous QP times its second derivative, which
-        plain Gauss-Newton drops and then oscillates while the set is active).
+        plain Gauss-Newton drops and then oscillates while the set is active). Neither the cost
+        nor the terminal set depends on the velocity states nu(s) directly (they act through
+        eta), so the chain rule needs only the moves, the poses and the slack.
         """
         n, dof = self.n, model.DOF
         eta0, nu_prev, mask = rollout_symbols
@@ -296,16 +298,19 @@ class OuterNmpc:
             raise AssertionError("the outer Gauss-Newton Hessian must be diagonal")
         grad = 2 * ca.mtimes(jr.T, r) + self.config.terminal_slack_weight * ca.jacobian(
             slack, z).T
+        a_t = ca.gradient(g[-1], z)
+        inu = list(map(int, self._idx_nu.ravel()))
+        if any(ca.depends_on(e, z[inu]) for e in (cost, g[-1])):
+            raise AssertionError("the outer cost and terminal set must not act on nu directly")
         diag = ca.densify(ca.diag(hess))
         grad = ca.densify(grad)
-        a_t = ca.densify(ca.gradient(g[-1], z))
-        iu, ie, inu = (list(map(int, i.ravel())) for i in (self._idx_u, self._idx_eta,
-                                                           self._idx_nu))
+        a_t = ca.densify(a_t)
+        iu, ie = (list(map(int, i.ravel())) for i in (self._idx_u, self._idx_eta))
         ks = list(map(int, self._idx_slack))
-        # Split by kind of variable: moves u, states eta, velocities nu, the slack (both copies).
+        # Split by kind of variable: moves u, poses eta, the slack (both copies).
         data = ca.Function("outer_gn_data", [z, p, lam], [
-            diag[iu], diag[ie], diag[inu], grad[iu], grad[ie], grad[inu], ca.sum1(grad[ks]),
-            a_t[iu], a_t[ie], a_t[inu], ca.sum1(a_t[ks]), g[-1]])
+            diag[iu], diag[ie], grad[iu], grad[ie], ca.sum1(grad[ks]),
+            a_t[iu], a_t[ie], ca.sum1(a_t[ks]), g[-1]])
         check = ca.Function("outer_check", [z, p], [cost, ca.densify(g)])
         # Single shooting: eta(1..N) as functions of the moves, through the same f1.
         u = ca.SX.sym("u", n * dof)
@@ -315,7 +320,8 @@ class OuterNmpc:
             eta = ca.vertcat(*model.euler_eta(eta, nu, self.dt, ca))
             etas.append(eta)
         etas = ca.vertcat(*etas)
-        rollout = ca.Function("outer_rollout", [u, p], [etas, ca.densify(ca.jacobian(etas, u))])
+        sensitivity = ca.Function("outer_sensitivity", [u, p],
+                                  [ca.densify(ca.jacobian(etas, u))])
         eta_only = ca.Function("outer_rollout_eta", [u, p], [etas])
         # nu(0..N-1) = nu(-1) + L (m u): L sums the moves up to each stage.
         self._cumulate = np.kron(np.tril(np.ones((n, n))), np.eye(dof))
@@ -326,7 +332,7 @@ class OuterNmpc:
         #: The QP without the nu box: the terminal row, and the simple bounds with its bound.
         self._relaxed_rows = np.array([n * dof])
         self._relaxed_bounds = np.r_[np.arange(n * dof + 1), 2 * n * dof + 1]
-        return _GaussNewton(rollout, eta_only, data, check)
+        return _GaussNewton(sensitivity, eta_only, data, check)
 
     # --- parameters and guesses --------------------------------------------------------------
 
@@ -425,7 +431,7 @@ class OuterNmpc:
 
         Each step solves, with daqp, the QP in (du, dslack) of the problem linearised at u:
 
-            min 0.5 du' (diag(h_u) + G' diag(h_eta) G) du + (g_u + G' g_eta + L' g_nu)' du
+            min 0.5 du' (diag(h_u) + G' diag(h_eta) G) du + (g_u + G' g_eta)' du
                 + g_slack dslack
             s.t. the dnu and nu boxes of eq. 19 (nu = nu(-1) + L m u), slack >= 0, and the
                  terminal set linearised: T + a_u' du - dslack <= sigma_1 + slack
@@ -442,7 +448,7 @@ class OuterNmpc:
         nu_max, dnu_max = self._nu_max, self._dnu_max
         u = np.clip(x0[self._idx_u].ravel(), -dnu_max, dnu_max)
         point = self._point(u, 0.0, p, nu_prev, mask)
-        slack = max(0.0, point.g[-1] - self._ubg[-1])    # start inside Omega + slack
+        slack = point.violation                          # start inside Omega + slack
         if slack > 0:
             point = self._point(u, slack, p, nu_prev, mask)
         lam = self._terminal_multiplier.get(interval, 0.0)
@@ -453,18 +459,14 @@ class OuterNmpc:
         lower = np.empty(2 * nv + 2)
         step, used = np.inf, 0
         while used < GN_MAX_ITERATIONS and step > GN_STEP_TOL:
-            _, jac = gn.rollout(u, p)
-            big_g = jac.reshape((nv, nv), order="F")
+            big_g = gn.sensitivity(u, p)[0].reshape((nv, nv), order="F")
             z = point.z
-            h_u, h_eta, h_nu, g_u, g_eta, g_nu, g_s, a_u, a_eta, a_nu, a_s, t_val = gn.data(
-                z, p, lam)
+            h_u, h_eta, g_u, g_eta, g_s, a_u, a_eta, a_s, t_val = gn.data(z, p, lam)
             hess[:-1, :-1] = big_g.T @ (h_eta[:, None] * big_g)
-            if h_nu.any():  # no cost term acts on nu directly today
-                hess[:-1, :-1] += lm.T @ (h_nu[:, None] * lm)
             hess[diagonal, diagonal] += h_u + GN_REGULARISATION
-            q[:-1] = g_u + big_g.T @ g_eta + lm.T @ g_nu
+            q[:-1] = g_u + big_g.T @ g_eta
             q[-1] = g_s[0]
-            rows[-1, :-1] = a_u + big_g.T @ a_eta + lm.T @ a_nu
+            rows[-1, :-1] = a_u + big_g.T @ a_eta
             rows[-1, -1] = a_s[0]
             nu_now = z[self._idx_nu].ravel()
             upper[:nv], lower[:nv] = dnu_max - u, -dnu_max - u
@@ -497,10 +499,10 @@ class OuterNmpc:
             point, u, slack = trial, trial.u, trial.slack
             step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
         self.last_iterations = used
-        z, g, cost = point.z, point.g, point.cost
+        z, cost = point.z, point.cost
         if step > GN_STEP_TOL or not np.isfinite(z).all():
             return None, z if np.isfinite(z).all() else x0
-        violation = max(g[-1] - self._ubg[-1], float(np.max(self._lbz - z)),
+        violation = max(point.violation, float(np.max(self._lbz - z)),
                         float(np.max(z - self._ubz)))
         if violation > FEASIBILITY_TOL or not np.isfinite(cost):
             return None, z
