@@ -6,7 +6,8 @@ import pytest
 
 from uuvsim import scenario
 
-SMOKE = Path(str(scenario.resolve("smoke"))).read_text()
+#: A complete scenario file (the others extend it).
+SIM2 = Path(str(scenario.resolve("sim2"))).read_text()
 
 
 @pytest.mark.parametrize("name", scenario.shipped())
@@ -45,13 +46,11 @@ BROKEN = [
      "controller.q1: expected 5 values, got 2"),
     ("bad choice", ('interval = "held"', 'interval = "sometimes"'),
      "controller.interval: must be one of"),
-    ("offset of a missing vehicle", ("edges = [[0, 1], [0, 2], [1, 3]]",
-                                     "edges = [[0, 1], [0, 2], [1, 3], [3, 9]]"),
+    ("offset of a missing vehicle", ("[2, 3], [4, 5]]", "[2, 3], [4, 5], [3, 9]]"),
      "names a vehicle that does not exist"),
-    ("not a spanning tree", ("edges = [[0, 1], [0, 2], [1, 3]]", "edges = [[0, 1], [0, 2]]"),
-     "followers [3] are not reachable from node 0"),
-    ("leader hears", ("edges = [[0, 1], [0, 2], [1, 3]]",
-                      "edges = [[0, 1], [0, 2], [1, 3], [1, 0]]"), "the virtual leader hears"),
+    ("not a spanning tree", ("[2, 3], [4, 5]]", "[2, 3]]"),
+     "followers [5] are not reachable from node 0"),
+    ("leader hears", ("[2, 3], [4, 5]]", "[2, 3], [4, 5], [1, 0]]"), "the virtual leader hears"),
     ("duplicate follower", ("id = 3", "id = 2"), "duplicate follower id"),
     ("missing key", ("t_max = 5               # T_max\n", ""), "channel.t_max: missing key"),
     ("Routh-Hurwitz", ("b3 = 1.0", "b3 = 20.0"), "controller.feso.b3: must be < 2 b1 b2"),
@@ -64,9 +63,9 @@ BROKEN = [
 @pytest.mark.parametrize("case, edit, message", BROKEN, ids=[b[0] for b in BROKEN])
 def test_broken_scenarios(tmp_path, case, edit, message):
     old, new = edit
-    assert old in SMOKE, f"test edit for {case} no longer applies"
+    assert old in SIM2, f"test edit for {case} no longer applies"
     path = tmp_path / "broken.toml"
-    path.write_text(SMOKE.replace(old, new, 1))
+    path.write_text(SIM2.replace(old, new, 1))
     with pytest.raises(scenario.ScenarioError) as err:
         scenario.load(str(path))
     assert str(path) in str(err.value)
@@ -74,7 +73,7 @@ def test_broken_scenarios(tmp_path, case, edit, message):
 
 
 def test_discontinuous_path(tmp_path):
-    text = scenario.resolve("sim2").read_text().replace(
+    text = SIM2.replace(
         "start = [50.0, 0.0, 63.90486225480862]", "start = [51.0, 0.0, 63.90486225480862]")
     path = tmp_path / "gap.toml"
     path.write_text(text)
@@ -92,3 +91,68 @@ def test_overrides():
     assert (sc.seed, sc.steps) == (4, 50)
     with pytest.raises(scenario.ScenarioError, match="--duration"):
         scenario.with_overrides(scenario.load("smoke"), duration_s=1e6)
+
+
+# --- extends --------------------------------------------------------------------------------
+
+
+def _write(folder: Path, name: str, text: str) -> Path:
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+def test_extends_merges_tables_and_replaces_arrays(tmp_path):
+    path = _write(tmp_path, "mine.toml", 'extends = "smoke"\nname = "mine"\n'
+                  "[controller]\nhbar = 3.0\n[controller.feso]\nb3 = 0.5\n")
+    sc, smoke = scenario.load(str(path)), scenario.load("smoke")
+    assert (sc.name, sc.controller.hbar, sc.controller.feso.b3) == ("mine", 3.0, 0.5)
+    # everything else is smoke's, which is sim2's but for its fleet and duration
+    assert sc.controller.q1 == smoke.controller.q1 and sc.controller.feso.b1 == 3.0
+    assert sc.fleet == smoke.fleet and len(sc.fleet.followers) == 3
+    assert scenario.load("sim2").fleet.followers != sc.fleet.followers    # replaced, not merged
+    assert sc.leader == smoke.leader == scenario.load("sim2").leader
+
+
+def test_shipped_variants_write_each_paper_parameter_once():
+    folder = scenario.resolve("sim2").parent
+    for name in scenario.shipped():
+        if name != "sim2":
+            text = (folder / f"{name}.toml").read_text()
+            assert "extends" in text and "q1 =" not in text and "tau_max" not in text, name
+
+
+def test_a_relative_extends_is_relative_to_the_file(tmp_path):
+    (tmp_path / "sub").mkdir()
+    _write(tmp_path, "base.toml", 'extends = "smoke"\nname = "base"\nseed = 7\n')
+    path = _write(tmp_path / "sub", "top.toml", 'extends = "../base.toml"\nname = "top"\n')
+    sc = scenario.load(str(path))
+    assert (sc.name, sc.seed, sc.description) == ("top", 7, "top: ../base.toml with changes "
+                                                  "(top.toml)")
+
+
+def test_the_error_names_the_file_that_set_the_bad_key(tmp_path):
+    base = _write(tmp_path, "base.toml", 'extends = "smoke"\nname = "base"\n'
+                  "[controller]\nhbar = 0.5\n")
+    top = _write(tmp_path, "top.toml", 'extends = "base.toml"\nname = "top"\nseed = 3\n')
+    with pytest.raises(scenario.ScenarioError) as err:
+        scenario.load(str(top))
+    assert str(err.value).startswith(f"{base}: controller.hbar: must be >= 1")
+    _write(tmp_path, "top.toml", 'extends = "base.toml"\nname = "top"\n[controller]\n'
+           "hbarr = 2.0\n")
+    with pytest.raises(scenario.ScenarioError, match=f"^{top}: controller.hbarr: unknown key"):
+        scenario.load(str(top))
+
+
+@pytest.mark.parametrize("text, message", [
+    ('extends = "atlantis"\nname = "x"\n', "extends: atlantis: no such scenario"),
+    ('extends = "gone.toml"\nname = "x"\n', "extends: gone.toml: no such scenario file"),
+    ('extends = 3\nname = "x"\n', "extends: expected a scenario name or path"),
+    ('extends = "smoke"\nseed = 1\n', "name: a scenario that extends another needs its own"),
+    ('extends = "loop.toml"\nname = "x"\n', "extends: a cycle"),
+])
+def test_bad_extends(tmp_path, text, message):
+    path = _write(tmp_path, "loop.toml", text)
+    with pytest.raises(scenario.ScenarioError, match=message) as err:
+        scenario.load(str(path))
+    assert str(path) in str(err.value)

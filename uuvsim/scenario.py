@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -456,14 +457,28 @@ def _build(cls, table: dict, prefix: str):
     return cls(**kwargs)
 
 
-def from_dict(table: dict, source: str = "<dict>") -> Scenario:
-    """Builds and checks a Scenario from a parsed TOML table; errors name ``source``."""
+def from_dict(table: dict, source: str = "<dict>",
+              sources: dict[tuple[str, ...], str] | None = None) -> Scenario:
+    """Builds and checks a Scenario from a parsed TOML table; errors name ``source``, or, for a
+    merged table, the file in ``sources`` (key path -> file) that set the bad key."""
     try:
         scenario = _build(Scenario, table, "")
         scenario.check()
     except ScenarioError as err:
-        raise ScenarioError(f"{source}: {err}") from None
+        raise ScenarioError(f"{_source_of(str(err), source, sources)}: {err}") from None
     return scenario
+
+
+def _source_of(message: str, default: str, sources: dict[tuple[str, ...], str] | None) -> str:
+    """The file that set the key a ScenarioError message starts with ("a.b[2].c: ...")."""
+    if not sources:
+        return default
+    key = message.split(":", 1)[0]
+    parts = tuple(re.sub(r"\[\d+\]", "", part) for part in key.split("."))
+    for n in range(len(parts), 0, -1):
+        if parts[:n] in sources:
+            return sources[parts[:n]]
+    return default
 
 
 def shipped() -> list[str]:
@@ -473,9 +488,12 @@ def shipped() -> list[str]:
                   if p.name.endswith(".toml"))
 
 
-def resolve(name_or_path: str) -> Path:
-    """The file behind ``--scenario NAME|PATH``."""
+def resolve(name_or_path: str, relative_to: Path | None = None) -> Path:
+    """The file behind ``--scenario NAME|PATH`` (or ``extends = NAME|PATH``: a relative path
+    there is relative to the folder of the file that says it)."""
     path = Path(name_or_path)
+    if relative_to is not None and not path.is_absolute():
+        path = relative_to / path
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"{name_or_path}: no such scenario file")
@@ -486,16 +504,64 @@ def resolve(name_or_path: str) -> Path:
     return candidate
 
 
-def load(name_or_path: str) -> Scenario:
-    """Loads a shipped scenario by name, or a TOML file by path."""
-    path = resolve(name_or_path)
+def _read(path: Path) -> dict:
     try:
-        table = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: cannot read: {err}") from None
-    return from_dict(table, str(path))
+
+
+def _merge(base: dict, over: dict, source: str, sources: dict, prefix: tuple = ()) -> dict:
+    """``over`` laid on ``base``: tables merge key by key, anything else (values, arrays, arrays
+    of tables) is replaced whole. Records in ``sources`` which file set each key."""
+    out = dict(base)
+    for key, value in over.items():
+        where = (*prefix, key)
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            sources.setdefault(where, source)
+            out[key] = _merge(out[key], value, source, sources, where)
+        else:
+            for known in [k for k in sources if k[:len(where)] == where]:
+                del sources[known]
+            sources[where] = source
+            out[key] = value
+    return out
+
+
+def _load_table(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict, dict]:
+    """The table of ``path`` with its ``extends`` chain merged in, and who set each key."""
+    if path.resolve() in chain:
+        names = " -> ".join(str(p) for p in (*chain, path.resolve()))
+        raise ScenarioError(f"{path}: extends: a cycle ({names})")
+    table = _read(path)
+    base_name = table.pop("extends", None)
+    if base_name is None:
+        sources: dict[tuple[str, ...], str] = {}
+        return _merge({}, table, str(path), sources), sources
+    if not isinstance(base_name, str):
+        raise ScenarioError(f"{path}: extends: expected a scenario name or path, "
+                            f"got {base_name!r}")
+    if "name" not in table:
+        raise ScenarioError(f"{path}: name: a scenario that extends another needs its own name")
+    try:
+        base_path = resolve(base_name, relative_to=path.parent)
+    except ScenarioError as err:
+        raise ScenarioError(f"{path}: extends: {err}") from None
+    base, sources = _load_table(base_path, (*chain, path.resolve()))
+    if "description" not in table:
+        table["description"] = f"{table['name']}: {base_name} with changes ({path.name})"
+    return _merge(base, table, str(path), sources), sources
+
+
+def load(name_or_path: str) -> Scenario:
+    """Loads a shipped scenario by name, or a TOML file by path, with its ``extends`` chain:
+    ``extends = "sim2"`` (a shipped name or a path) takes that scenario and lays this file's
+    tables and keys over it (tables merge, arrays are replaced), then checks the result."""
+    path = resolve(name_or_path)
+    table, sources = _load_table(path)
+    return from_dict(table, str(path), sources)
 
 
 def with_overrides(scenario: Scenario, seed: int | None = None,
