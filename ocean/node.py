@@ -88,6 +88,7 @@ def run(args, scenario: Scenario, log) -> int:
             b.publish(topics.CLOCK, None, k, codec.Clock(t_s=k * scenario.dt_s))
             node.report_health(b, k)
             states = {i: plant.measurement(i) for i in ids}
+            currents = np.array([plant.current_at(i, k * scenario.dt_s) for i in ids])
             for i in ids:
                 b.publish(topics.STATE, i, k, codec.State(eta=states[i][0], nu=states[i][1]))
 
@@ -121,7 +122,7 @@ def run(args, scenario: Scenario, log) -> int:
                 nu=np.array([states[i][1] for i in ids]),
                 tau=np.array([p[i].tau for i in ids]),
                 tau_d=np.array([p[i].tau_equivalent for i in ids]),
-                silent=silent, late=late))
+                current=currents, silent=silent, late=late))
         node.report_health(b, scenario.steps, final=True)
         log.info("done")
     return 0

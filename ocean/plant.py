@@ -2,7 +2,10 @@
 
 Each follower's plant is the model of :mod:`uuvsim.model` with its own perturbed parameters
 (paper Simulation 2: 15 %), integrated by RK4 with sub-steps over each control period under the
-thrust its controller commanded (zero-order hold) and the scenario's disturbance (eq. 42).
+thrust its controller commanded (zero-order hold), the scenario's disturbance (eq. 42) and its
+ocean current (:mod:`ocean.current`, acting through the velocity relative to the water; sampled
+at every RK4 stage). The controllers know nothing of the current: to them it is part of the total
+disturbance their observer estimates.
 Randomness is seeded per vehicle from the scenario seed, so a run is a pure function of
 (scenario, seed) whatever the order vehicles are stepped in.
 """
@@ -13,17 +16,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ocean.current import CurrentField
 from uuvsim import model
 from uuvsim.scenario import Scenario
 
 #: Sub-streams of the scenario seed (one place for each, so draws never overlap).
 SEED_PERTURBATION = 1
 SEED_INITIAL_STATE = 2
+SEED_CURRENT = 3
 
 
 def vehicle_rng(seed: int, purpose: int, *ident: int) -> np.random.Generator:
     """An independent generator for (seed, purpose, ids)."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, purpose, *ident])))
+
+
+def current_field(scenario: Scenario) -> CurrentField | None:
+    """The scenario's ocean current (None: still water), seeded per component from the run's
+    seed: everyone who builds it (the ocean, the recording) gets the same field."""
+    if not scenario.ocean.currents:
+        return None
+    return CurrentField(scenario.ocean.currents, scenario.dt_s, scenario.steps,
+                        lambda n: vehicle_rng(scenario.seed, SEED_CURRENT, n))
 
 
 def initial_state(scenario: Scenario, ident: int) -> np.ndarray:
@@ -59,6 +73,7 @@ class FleetPlant:
     def __init__(self, scenario: Scenario):
         self.scenario = scenario
         self.dt = scenario.dt_s
+        self.current = current_field(scenario)
         cfg = scenario.plant
         self.plants: dict[int, Plant] = {}
         for i in scenario.follower_ids:
@@ -71,6 +86,12 @@ class FleetPlant:
         """(eta, nu) of vehicle i as its sensors report them (exact: no sensor noise)."""
         s = self.plants[i].state
         return s[:model.DOF].copy(), s[model.DOF:].copy()
+
+    def current_at(self, i: int, t: float) -> tuple[float, float, float]:
+        """The NED current (m/s) at vehicle i's true position at time t (s)."""
+        if self.current is None:
+            return (0.0, 0.0, 0.0)
+        return self.current.velocity(self.plants[i].state[model.POSITION], t)
 
     def disturbance(self, p: Plant, t: float, state: np.ndarray) -> np.ndarray:
         """The external body force on plant ``p`` at time t (s) (N, N m)."""
@@ -90,9 +111,14 @@ class FleetPlant:
             tau = np.asarray(tau, dtype=float)
             nu = p.state[model.DOF:]
             force0 = self.disturbance(p, t0, p.state)
-            true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
+            current = None if self.current is None else self.current.in_plant(t0)
+            if current is None:
+                true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
+            else:
+                true_acc = np.array(model.derivative(p.state.tolist(), tau.tolist(), p.params,
+                                                     force0.tolist(), current)[model.DOF:])
             nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
             p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
             p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
-                                     lambda t, x, p=p: self.disturbance(p, t0 + t, x))
+                                     lambda t, x, p=p: self.disturbance(p, t0 + t, x), current)
             p.tau = tau

@@ -29,7 +29,8 @@ class StepRecord:
 
     k: int
     eta0: np.ndarray
-    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+    #: Per follower: (eta, nu, tau, tau_d, NED current) at the start of step k.
+    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
     outputs: dict[int, StepOutput]
     errors: dict[int, float]
     deliveries: list
@@ -67,11 +68,13 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
                 channel.submit(k, out.packet)
             summary.add_telemetry(i, out.triggered, out.fallback, out.solve_ms)
         measured = {i: plant.measurement(i) for i in scenario.follower_ids}
-        errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0)
+        currents = {i: np.array(plant.current_at(i, k * scenario.dt_s))
+                    for i in scenario.follower_ids}
+        errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0, currents)
         plant.step(k, commands)
         if on_step is not None:
             for i, p in plant.plants.items():
-                truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy())
+                truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy(), currents[i])
             on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight,
                                channel.totals()["dropped"]))
     summary.channel = channel.totals()

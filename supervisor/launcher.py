@@ -90,11 +90,12 @@ class Collector:
                 p = self.plants.pop(k)
                 eta0, _ = self.path.sample(k * self.scenario.dt_s)
                 etas = {i: p.eta[n] for n, i in enumerate(p.ids)}
-                errors = self.builder.add_step(k, etas, eta0)
+                currents = {i: p.current[n] for n, i in enumerate(p.ids)}
+                errors = self.builder.add_step(k, etas, eta0, currents)
                 for i in p.late:
                     self.builder.deadline_misses[i] += 1
                 if self.recorder is not None:
-                    truth = {i: (p.eta[n], p.nu[n], p.tau[n], p.tau_d[n])
+                    truth = {i: (p.eta[n], p.nu[n], p.tau[n], p.tau_d[n], p.current[n])
                              for n, i in enumerate(p.ids)}
                     self.recorder.add_plant(k, eta0, truth, errors)
                 self.next_step += 1

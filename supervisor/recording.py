@@ -12,7 +12,12 @@ Entities (NED world frame, logged as Forward-Right-Down so the viewer shows dept
 - ``plots/uuv<i>/eta``, ``nu``, ``tau``, ``nu_ref``, ``disturbance/estimate`` (FESO),
   ``disturbance/true`` (what the nominal model misses);
 - ``plots/channel/delay`` (mean delay of the packets delivered, steps), ``plots/channel/dropped``
-  and ``plots/channel/in_flight``.
+  and ``plots/channel/in_flight``;
+- with an ocean current: ``world/uuv<i>/current``, a white arrow of the current at the vehicle
+  (CURRENT_ARROW_S seconds of drift long); ``world/current``, the field on a coarse grid over the
+  route at the fleet's mean depth, every SLICE_EVERY_S (one scale for the whole run: the
+  strongest current of the first slice fills 80 % of a cell); ``plots/current/uuv<i>``, the
+  current speed each vehicle feels (m/s).
 
 Timelines: ``step`` (sequence) and ``sim_time`` (duration). Data are buffered and sent with
 ``send_columns`` every ``flush_every`` steps (per-row logging costs ~100x more).
@@ -28,6 +33,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from leader.path import ReferencePath
+from ocean.plant import current_field
 from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES, rotation
 from uuvsim.scenario import Scenario
 
@@ -38,13 +44,32 @@ _COLOURS = [(230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 3
 _LEADER_COLOUR = (255, 225, 25)
 #: Length of the heading arrow in the 3D view (m).
 HEADING_ARROW_M = 2.5
+#: A current arrow is the drift of this many seconds (0.3 m/s: 6 m).
+CURRENT_ARROW_S = 20.0
+#: The field slice: a SLICE_CELLS x SLICE_CELLS grid over the route, redrawn every SLICE_EVERY_S.
+SLICE_CELLS = 15
+SLICE_EVERY_S = 10.0
+#: Margin (m) of the slice around the route's horizontal extent.
+SLICE_MARGIN_M = 20.0
+_CURRENT_COLOUR = (240, 240, 240)
+_SLICE_COLOUR = (90, 160, 230, 140)
+
+
+def _slice_grid(route: np.ndarray) -> tuple[np.ndarray, float]:
+    """(north, east) points of the slice grid over the route's extent (m), and the cell size."""
+    lo, hi = route[:, :2].min(axis=0) - SLICE_MARGIN_M, route[:, :2].max(axis=0) + SLICE_MARGIN_M
+    cell = float(max(hi - lo)) / (SLICE_CELLS - 1)
+    centre = (lo + hi) / 2.0
+    axis = (np.arange(SLICE_CELLS) - (SLICE_CELLS - 1) / 2.0) * cell
+    n, e = np.meshgrid(centre[0] + axis, centre[1] + axis)
+    return np.column_stack([n.ravel(), e.ravel()]), cell
 
 
 def colour(i: int) -> tuple[int, int, int]:
     return _COLOURS[(i - 1) % len(_COLOURS)]
 
 
-def blueprint(ids: tuple[int, ...]) -> rrb.Blueprint:
+def blueprint(ids: tuple[int, ...], currents: bool = False) -> rrb.Blueprint:
     """The layout ``rerun run.rrd`` opens on: the 3D formation beside errors and intervals."""
     per_vehicle = [
         rrb.Vertical(
@@ -64,6 +89,8 @@ def blueprint(ids: tuple[int, ...]) -> rrb.Blueprint:
                     rrb.TimeSeriesView(origin="plots/error", name="Formation error (m)"),
                     rrb.TimeSeriesView(origin="plots/interval", name="Interval H* (steps)"),
                     rrb.TimeSeriesView(origin="plots/channel", name="Channel"),
+                    *([rrb.TimeSeriesView(origin="plots/current", name="Current speed (m/s)")]
+                      if currents else []),
                     name="Fleet"),
                 *per_vehicle),
             column_shares=[3, 2]),
@@ -79,13 +106,15 @@ class Recorder:
         self.ids = scenario.follower_ids
         self.flush_every = flush_every
         self.rec = rr.RecordingStream(APP_ID, recording_id=run_id)
-        self.rec.save(str(path), default_blueprint=blueprint(self.ids))
+        self.current = current_field(scenario)
+        self.rec.save(str(path), default_blueprint=blueprint(self.ids, self.current is not None))
         self._rows: dict[str, list] = defaultdict(list)
         self._steps: dict[str, list[int]] = defaultdict(list)
         self._archetype: dict[str, str] = {}
         self._trail: dict[int, list[np.ndarray]] = defaultdict(list)
         self._last_telemetry: dict[int, int] = {}
         self._pending = 0
+        self._slice_every = max(1, int(round(SLICE_EVERY_S / scenario.dt_s)))
         self._static()
 
     def _static(self) -> None:
@@ -120,6 +149,17 @@ class Recorder:
         rec.log("plots/channel/delay", rr.SeriesLines(names=["mean delay (steps)"]), static=True)
         rec.log("plots/channel/dropped", rr.SeriesLines(names=["dropped (total)"]), static=True)
         rec.log("plots/channel/in_flight", rr.SeriesLines(names=["in flight"]), static=True)
+        if self.current is not None:
+            self._grid, cell = _slice_grid(points)
+            self._slice_cell = cell
+            self._slice_scale: float | None = None
+            rec.log("world/current", rr.Arrows3D.from_fields(colors=[_SLICE_COLOUR],
+                                                             radii=[0.03 * cell]), static=True)
+            for i in self.ids:
+                rec.log(f"world/uuv{i}/current", rr.Arrows3D.from_fields(
+                    colors=[_CURRENT_COLOUR], radii=[0.15]), static=True)
+                rec.log(f"plots/current/uuv{i}", rr.SeriesLines(colors=[colour(i)],
+                                                                names=[f"UUV{i}"]), static=True)
 
     def _add(self, entity: str, archetype: str, step: int, row) -> None:
         self._rows[entity].append(row)
@@ -127,9 +167,17 @@ class Recorder:
         self._archetype[entity] = archetype
 
     def add_plant(self, k: int, eta0: np.ndarray, truth: dict, errors: dict[int, float]) -> None:
-        """Step k's truth: ``truth[i] = (eta, nu, tau, tau_d)`` for the followers present."""
+        """Step k's truth: ``truth[i] = (eta, nu, tau, tau_d, current)`` for the followers
+        present (current: NED, m/s)."""
         self._add("world/leader", "points", k, eta0[POSITION])
-        for i, (eta, nu, tau, tau_d) in truth.items():
+        if self.current is not None and k % self._slice_every == 0 and truth:
+            depth = float(np.mean([t[0][2] for t in truth.values()]))
+            self._slice(k, depth)
+        for i, (eta, nu, tau, tau_d, v_c) in truth.items():
+            if self.current is not None:
+                self._add(f"world/uuv{i}/current", "arrows", k,
+                          np.concatenate([eta[POSITION], np.asarray(v_c) * CURRENT_ARROW_S]))
+                self._add(f"plots/current/uuv{i}", "scalars", k, [float(np.linalg.norm(v_c))])
             offset = np.asarray(self.scenario.follower(i).offset)
             self._add(f"world/uuv{i}", "points", k, eta[POSITION])
             forward = rotation(eta)[:3, 0] * HEADING_ARROW_M
@@ -143,6 +191,19 @@ class Recorder:
             self._add(f"plots/uuv{i}/disturbance/true", "scalars", k, tau_d)
             self._trail[i].append(np.asarray(eta[POSITION], dtype=float))
         self._tick()
+
+    def _slice(self, k: int, depth: float) -> None:
+        """The field on the grid at ``depth`` (m), logged at once (one row of many arrows)."""
+        t = k * self.scenario.dt_s
+        origins = np.column_stack([self._grid, np.full(len(self._grid), depth)])
+        vectors = np.array([self.current.velocity(p, t) for p in origins])
+        if self._slice_scale is None:
+            strongest = float(np.max(np.linalg.norm(vectors, axis=1)))
+            self._slice_scale = 0.8 * self._slice_cell / max(strongest, 1e-3)
+        vectors *= self._slice_scale
+        self.rec.set_time("step", sequence=k)
+        self.rec.set_time("sim_time", duration=t)
+        self.rec.log("world/current", rr.Arrows3D(origins=origins, vectors=vectors))
 
     def add_telemetry(self, k: int, i: int, triggered: bool, interval: int,
                       nu_ref: np.ndarray, disturbance: np.ndarray) -> None:

@@ -7,9 +7,11 @@ Runs with the in-process reference runner (the same cores as the processes), two
 - ``periodic``: sim2 with H = 1 at every step (Table 1's first row);
 - ``no-feso``, ``no-aux``, ``open-loop``: sim2 without the observer's compensation, without the
   auxiliary law, and with open-loop instead of held intervals;
+- ``sim2-current``, ``current-no-feso``: sim2 in an ocean current (0.3 m/s Gauss-Markov and an
+  eddy), with and without the observer's compensation;
 - ``speed``: sim2 through ``supervisor up`` (processes) against in-process, in one session.
 
-It prints one table and writes ``reproduce.json`` in ``--out``. It takes 15-30 minutes on two
+It prints one table and writes ``reproduce.json`` in ``--out``. It takes about 6 minutes on two
 cores; it is a benchmark, not a test.
 """
 
@@ -32,21 +34,24 @@ from uuvsim import node
 from uuvsim import scenario as scenario_mod
 from uuvsim.scenario import Scenario
 
-CASES = ("sim1", "sim2", "periodic", "no-feso", "no-aux", "open-loop")
+CASES = ("sim1", "sim2", "periodic", "no-feso", "no-aux", "open-loop", "sim2-current",
+         "current-no-feso")
 
 
 def variant(case: str) -> Scenario:
     """The scenario of one case."""
-    if case == "sim1":
-        return scenario_mod.load("sim1")
-    base = scenario_mod.load("sim2")
+    if case in ("sim1", "sim2-current"):
+        return scenario_mod.load(case)
+    base = scenario_mod.load("sim2-current" if case == "current-no-feso" else "sim2")
     c = base.controller
+    no_feso = {"feso": dataclasses.replace(c.feso, enabled=False)}
     changes = {
         "sim2": {},
         "periodic": {"trigger": "periodic"},
-        "no-feso": {"feso": dataclasses.replace(c.feso, enabled=False)},
+        "no-feso": no_feso,
         "no-aux": {"auxiliary_law": False},
         "open-loop": {"interval": "open-loop"},
+        "current-no-feso": no_feso,
     }[case]
     return dataclasses.replace(base, controller=dataclasses.replace(c, **changes))
 
@@ -97,16 +102,16 @@ def _num(value, width: int, digits: int) -> str:
 
 
 def table(results: list[dict]) -> str:
-    lines = [f"{'case':10} {'UUV':>3} {'broadcasts':>10} {'max err>=30s':>12} "
+    lines = [f"{'case':15} {'UUV':>3} {'broadcasts':>10} {'max err>=30s':>12} "
              f"{'rms err>=30s':>12} {'settled s':>9} {'fallbacks':>9}"]
     for r in results:
         for i, f in r["summary"]["followers"].items():
-            lines.append(f"{r['case']:10} {i:>3} {f['broadcasts']:>10} "
+            lines.append(f"{r['case']:15} {i:>3} {f['broadcasts']:>10} "
                          f"{_num(f['max_error_after_30s_m'], 12, 4)} "
                          f"{_num(f['rms_error_after_30s_m'], 12, 4)} "
                          f"{_num(f['settle_time_s'], 9, 1)} {f['solver_fallbacks']:>9}")
         if r["outer_ms"]:
-            lines.append(f"{r['case']:10} solve ms: outer per trigger (all H) median "
+            lines.append(f"{r['case']:15} solve ms: outer per trigger (all H) median "
                          f"{r['outer_ms']['median']:.2f} p95 {r['outer_ms']['p95']:.2f}; "
                          f"inner median {r['inner_ms']['median']:.2f} "
                          f"p95 {r['inner_ms']['p95']:.2f}; wall {r['summary']['wall_time_s']} s")

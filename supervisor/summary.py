@@ -8,6 +8,7 @@ step order and then follower-id order, so two runs compare bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -37,6 +38,8 @@ class SummaryBuilder:
         self._max = {i: 0.0 for i in self.ids}
         self._last_unsettled = {i: -1 for i in self.ids}
         self._final = {i: None for i in self.ids}
+        self._current_sum = {i: 0.0 for i in self.ids}
+        self._current_max = {i: 0.0 for i in self.ids}
         self.broadcasts = {i: 0 for i in self.ids}
         self.fallbacks = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
@@ -57,9 +60,15 @@ class SummaryBuilder:
              "node": f.target, "until_s": f.at_s + f.duration_s, "source": "scenario"}
             for f in scenario.faults if f.action == "outage"]
 
-    def add_step(self, k: int, etas: dict[int, np.ndarray], eta0: np.ndarray) -> dict[int, float]:
-        """Adds the true poses at step k; returns each follower's formation error (m)."""
+    def add_step(self, k: int, etas: dict[int, np.ndarray], eta0: np.ndarray,
+                 currents: dict[int, np.ndarray] | None = None) -> dict[int, float]:
+        """Adds the true poses (and the NED current each vehicle felt, m/s) at step k; returns
+        each follower's formation error (m)."""
         errors = {}
+        for i, v in (currents or {}).items():
+            speed = float(np.linalg.norm(v))
+            self._current_sum[i] += speed
+            self._current_max[i] = max(self._current_max[i], speed)
         settled = k * self.scenario.dt_s >= SETTLE_S - 1e-9
         for i in self.ids:
             eta = np.ascontiguousarray(etas[i], dtype="<f8")
@@ -123,11 +132,24 @@ class SummaryBuilder:
             "channel": dict(self.channel),
             "rejected_messages": self.rejected,
             "faults": sorted(self.faults, key=lambda f: f["step"]),
+            "ocean": self._ocean(),
             "solve_ms": {"outer_per_trigger": _stats(self._outer_ms),
                          "inner_per_step": _stats(self._inner_ms)},
             "cpu_s": {k: round(v, 3) for k, v in sorted(self.cpu_s.items())},
             "trajectory_sha256": self._hash.hexdigest(),
         }
+
+
+    def _ocean(self) -> dict:
+        """The current components and the speed (m/s) each follower felt, mean and max."""
+        steps = max(self.steps, 1)
+        by = {str(i): {"mean": round(self._current_sum[i] / steps, 6),
+                       "max": round(self._current_max[i], 6)} for i in self.ids}
+        return {"currents": [dataclasses.asdict(c) for c in self.scenario.ocean.currents],
+                "speed_m_s": {"mean": round(sum(self._current_sum.values())
+                                            / (steps * len(self.ids)), 6),
+                              "max": round(max(self._current_max.values()), 6)},
+                "speed_by_follower_m_s": by}
 
 
 def _stats(values: list[float]) -> dict | None:

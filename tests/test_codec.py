@@ -26,6 +26,7 @@ EXAMPLES = [
                     solve_ms=np.array([4.2, 0.3])),
     codec.PlantTruth(ids=(1, 2), eta=rng.normal(size=(2, 5)), nu=rng.normal(size=(2, 5)),
                      tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
+                     current=rng.normal(size=(2, 3)),
                      silent=(2,), late=()),
     codec.ChannelReport(sent=10, dropped=1, stale=0, in_flight=3,
                         delivered=(codec.Delivery(0, 1, 3),)),

@@ -178,7 +178,7 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
              "rx": codec.Inbox(packets=()),
              "telemetry": codec.Telemetry(True, 1, False, *[np.zeros(5)] * 3, np.zeros(2)),
              "clock": codec.Clock(t_s=0.0),
-             "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, (), ()),
+             "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), ()),
              "channel": codec.ChannelReport(0, 0, 0, 0, ()), "health": codec.Health(0),
              "control": codec.Control("join", 2, 0, "")}[stream.name]
     raw = codec.encode(role, envelope_id, 5, valid)

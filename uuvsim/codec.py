@@ -128,7 +128,8 @@ class PlantTruth:
     """ocean -> supervisor: the true state of every plant at the start of step ``step``.
 
     Rows follow ``ids``. ``tau`` is the thrust applied over step ``step`` and ``tau_d`` the
-    total disturbance then, as the nominal model sees it (body frame, N and N m).
+    total disturbance then, as the nominal model sees it (body frame, N and N m); ``current``
+    the ocean current at each vehicle then (NED, m/s).
     """
 
     KIND: typing.ClassVar[str] = "plant"
@@ -137,6 +138,7 @@ class PlantTruth:
     nu: np.ndarray = _array(None, 5)
     tau: np.ndarray = _array(None, 5)
     tau_d: np.ndarray = _array(None, 5)
+    current: np.ndarray = _array(None, 3)
     #: Vehicles that sent no command for this step (dead or late), and those of them alive
     #: but past the deadline.
     silent: tuple[int, ...]

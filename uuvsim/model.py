@@ -199,11 +199,57 @@ def coriolis_matrix(nu: np.ndarray, params: VehicleParams) -> np.ndarray:
     return c
 
 
-def derivative(state, tau, params: VehicleParams, tau_d=None) -> list:
+def current_in_body(eta, v_c, xp: ModuleType = math) -> list:
+    """nu_c = [R(Theta)^T v_c; 0; 0]: the NED current v_c (m/s) as body velocities (Fossen 2011
+    section 8.3; an irrotational current has no angular part)."""
+    return body_velocity(eta, [v_c[0], v_c[1], v_c[2], 0.0, 0.0], xp)
+
+
+def current_body_rate(eta, nu, v_c, v_c_dot) -> list:
+    """nu_c' = d/dt (R^T v_c) = (dR/dt)^T v_c + R^T v_c', on floats.
+
+    ``v_c_dot`` is the current's rate of change along the vehicle's path, dv/dt + (grad v) p'
+    (NED, m/s^2). (dR/dt)^T v_c is the -omega x v_c^b term of Fossen's nu_c', with dR/dt from the
+    model's own kinematics (eq. 2: theta' = q, psi' = r / cos theta).
+    """
+    ct, st = math.cos(eta[THETA]), math.sin(eta[THETA])
+    cp, sp = math.cos(eta[PSI]), math.sin(eta[PSI])
+    theta_dot, psi_dot = nu[Q], nu[R] / ct
+    n, e, d = v_c[X], v_c[Y], v_c[Z]
+    # d(R^T v)/d theta and d(R^T v)/d psi, v held
+    by_theta = (-st * cp * n - st * sp * e - ct * d, 0.0, ct * cp * n + ct * sp * e - st * d)
+    by_psi = (-ct * sp * n + ct * cp * e, -cp * n - sp * e, -st * sp * n + st * cp * e)
+    rotated = body_velocity(eta, [v_c_dot[X], v_c_dot[Y], v_c_dot[Z], 0.0, 0.0])
+    return [by_theta[k] * theta_dot + by_psi[k] * psi_dot + rotated[k] for k in range(3)] + [
+        0.0, 0.0]
+
+
+def hydrodynamic_force(nu, nu_c, params: VehicleParams) -> list:
+    """-(C(nu_r) + D(nu_r)) nu_r with nu_r = nu - nu_c (N, N m): the water acts on the velocity
+    relative to it (Fossen 2011 eq. 8.3, lumped rigid-body and added mass as in eq. 1)."""
+    nu_r = [nu[k] - nu_c[k] for k in range(DOF)]
+    return [-f for f in coriolis_damping(nu_r, params)]
+
+
+def derivative(state, tau, params: VehicleParams, tau_d=None, current=None, t: float = 0.0) -> list:
     """d/dt [eta; nu] of the continuous model (paper eq. 1) with an additive body force tau_d,
-    on sequences of floats."""
+    on sequences of floats.
+
+    ``current``: None (still water), or a callable ``current(t, p, p_dot) -> (v_c, v_c_dot)``
+    giving the NED current at position p (m) and time t, and its rate of change along p_dot
+    (m/s). Then M (nu - nu_c)' + C(nu_r) nu_r + D(nu_r) nu_r = tau + tau_d and eta' = J(eta) nu
+    (the kinematics carry the ground velocity; Fossen 2011 section 8.3).
+    """
     eta, nu = state[:DOF], state[DOF:]
-    return kinematics(eta, nu) + kinetics(nu, tau, params, tau_d)
+    eta_dot = kinematics(eta, nu)
+    if current is None:
+        return eta_dot + kinetics(nu, tau, params, tau_d)
+    v_c, v_c_dot = current(t, eta[:3], eta_dot[:3])
+    force = hydrodynamic_force(nu, current_in_body(eta, v_c), params)
+    rate = current_body_rate(eta, nu, v_c, v_c_dot)
+    extra = tau_d if tau_d is not None else (0.0,) * DOF
+    return eta_dot + [(tau[k] + extra[k] + force[k]) / params.mass[k] + rate[k]
+                      for k in range(DOF)]
 
 
 def _floats(v) -> list | None:
@@ -211,13 +257,14 @@ def _floats(v) -> list | None:
 
 
 def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: float,
-             substeps: int = 1, tau_d=None) -> np.ndarray:
+             substeps: int = 1, tau_d=None, current=None) -> np.ndarray:
     """Integrates [eta; nu] over ``dt`` seconds with ``substeps`` classical RK4 steps.
 
     ``tau`` is held constant (zero-order hold). ``tau_d`` is either None, a constant body force,
     or a callable ``tau_d(t, state) -> array`` of time since the start of the step (s), called
-    with the state as a list of floats. The stages run on Python floats: with numpy's call
-    overhead on 10-vectors they cost twice as much.
+    with the state as a list of floats. ``current``: see :func:`derivative`, with t since the
+    start of the step; it is sampled at every stage. The stages run on Python floats: with
+    numpy's call overhead on 10-vectors they cost twice as much.
     """
     h = dt / substeps
     x = _floats(state)
@@ -233,13 +280,13 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
     idx = range(2 * DOF)
     for n in range(substeps):
         t = n * h
-        k1 = derivative(x, tau, params, force(t, x))
+        k1 = derivative(x, tau, params, force(t, x), current, t)
         x2 = [x[i] + 0.5 * h * k1[i] for i in idx]
-        k2 = derivative(x2, tau, params, force(t + 0.5 * h, x2))
+        k2 = derivative(x2, tau, params, force(t + 0.5 * h, x2), current, t + 0.5 * h)
         x3 = [x[i] + 0.5 * h * k2[i] for i in idx]
-        k3 = derivative(x3, tau, params, force(t + 0.5 * h, x3))
+        k3 = derivative(x3, tau, params, force(t + 0.5 * h, x3), current, t + 0.5 * h)
         x4 = [x[i] + h * k3[i] for i in idx]
-        k4 = derivative(x4, tau, params, force(t + h, x4))
+        k4 = derivative(x4, tau, params, force(t + h, x4), current, t + h)
         x = [x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in idx]
     return np.array(x)
 
