@@ -24,6 +24,7 @@ def run(args, scenario: Scenario, log) -> int:
     live = node.Liveness(mailbox)
     members = node.Membership(live, ids, args.start_step)
     stop = node.Stopper(args.supervisor_pid)
+    window = node.StepWindow(scenario, args.start_step)
 
     def sender_expected(j: int, k: int) -> bool:
         return live.expected("leader", j) if j == LEADER_ID else members.expected(j, k)
@@ -35,7 +36,8 @@ def run(args, scenario: Scenario, log) -> int:
             log.info("vehicle %d joins at step %d", c.target, c.value)
 
     with node.connect(args, ROLE, 0, log) as b:
-        b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body))
+        b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body),
+                    steps=window)
         b.subscribe(topics.CONTROL, on_control)
         if args.realtime:
             b.subscribe(topics.CLOCK, lambda m, _i: mailbox.put(topics.CLOCK, None, m.step, True))
@@ -49,6 +51,8 @@ def run(args, scenario: Scenario, log) -> int:
             b.publish(topics.INBOX, i, start, codec.Inbox(packets=()))
         timeout = node.START_TIMEOUT_S
         for k in range(start, scenario.steps):
+            window.advance(k)
+
             def ready(k=k) -> bool:
                 # Real time: nobody waits past the ocean's next tick.
                 return (bool(stop) or all(mailbox.has(topics.TX, j, k)

@@ -40,6 +40,7 @@ def run(args, scenario: Scenario, log) -> int:
     members = node.Membership(live, ids, args.start_step)
     stop = node.Stopper(args.supervisor_pid)
     current = {"step": args.start_step}
+    window = node.StepWindow(scenario, args.start_step)
     holds: set[int] = set()  # vehicles being restarted, that the clock waits for
     with node.connect(args, ROLE, 0, log) as b:
 
@@ -63,7 +64,7 @@ def run(args, scenario: Scenario, log) -> int:
             return json.dumps({"step": step}).encode()
 
         b.subscribe(topics.COMMAND, lambda m, i: mailbox.put(topics.COMMAND, i, m.step,
-                                                              m.body.tau))
+                                                              m.body.tau), steps=window)
         b.watch_alive(live.on_change)
         b.queryable(topics.JOIN_QUERY, on_join)
         b.queryable(topics.HOLD_QUERY, on_hold)
@@ -79,6 +80,7 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("stopped at step %d", k)
                 return 0
             current["step"] = k
+            window.advance(k)
             if holds and not mailbox.wait(lambda: not holds or bool(stop),
                                           node.START_TIMEOUT_S):
                 log.warning("step %d: vehicle %s did not join within %.0f s: going on", k,

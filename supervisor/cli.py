@@ -1,7 +1,9 @@
 """The ``supervisor`` command line (docs/architecture.md section 1).
 
 ``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I`` and ``status`` talk to
-a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine;
+a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine
+(with the run's own ``cli`` credentials); ``router`` runs a standalone Zenoh router with
+authentication and access control, for runs across hosts (supervisor.router);
 ``reproduce`` runs the paper reproductions (supervisor.reproduce); ``bench`` times a scenario
 in-process and through the processes (supervisor.bench).
 """
@@ -16,8 +18,8 @@ import sys
 import threading
 from pathlib import Path
 
-from supervisor import fleet, launcher, summary
-from uuvsim import bus, node, scenario, topics
+from supervisor import fleet, launcher, router, summary
+from uuvsim import access, bus, node, scenario, topics
 
 
 def _positive(kind):
@@ -49,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--in-process", action="store_true",
                     help="reference runner: same cores, one process, no Zenoh")
     up.add_argument("--connect", help="use an existing Zenoh router at this endpoint")
+    up.add_argument("--credentials", type=Path, metavar="DIR",
+                    help="with --connect: that router's credentials folder (from "
+                         "'supervisor router'); without: log in to nobody")
+    up.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
+                    help="with --connect to a tls/ endpoint: mutual TLS files")
     up.add_argument("--deadline", type=_positive(float), default=node.DEFAULT_DEADLINE_S,
                     help="wall-clock deadline of every lockstep wait (s)")
     up.add_argument("--realtime", action="store_true",
@@ -67,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
         f.add_argument("--run", help="run id (default: the only run going)")
     st = sub.add_parser("status", help="the processes of a running fleet")
     st.add_argument("--run", help="run id (default: the only run going)")
+    router.add_parser(sub)
     sub.add_parser("reproduce", help="paper reproductions and benchmarks (long; see --help)",
                    add_help=False)
     sub.add_parser("bench", help="speed: in-process against processes (see --help)",
@@ -81,6 +89,12 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
                                      args.solver)
     except scenario.ScenarioError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
+    if (args.credentials or args.tls) and not args.connect:
+        p.exit(2, f"{p.prog}: error: --credentials and --tls are for --connect (a run's own "
+                  f"router makes its own credentials)\n")
+    if args.credentials and not (args.credentials / "supervisor.json").is_file():
+        p.exit(2, f"{p.prog}: error: --credentials {args.credentials}: no supervisor.json "
+                  f"(a folder written by 'python -m supervisor router')\n")
     out_dir = args.out or launcher.default_out_dir(sc)
     if out_dir.exists() and any(out_dir.iterdir()):
         p.exit(2, f"{p.prog}: error: --out {out_dir}: folder exists and is not empty "
@@ -99,7 +113,8 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     else:
         result, status = launcher.run_processes(sc, path, out_dir, run_id, stop, args.connect,
                                                 args.deadline, record,
-                                                args.speed if args.realtime else None)
+                                                args.speed if args.realtime else None,
+                                                args.credentials, args.tls)
     summary.write(result, out_dir)
     print(summary.table(result))
     print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
@@ -119,7 +134,9 @@ def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     run = runs[0]
     params = "action=status" if args.command == "status" else \
         f"action={args.command}&target={args.target}"
-    with bus.Bus(run["endpoint"], run["run"], "supervisor", 1) as b:
+    login = (Path(run["credentials"]) / f"{access.CLI}.json"
+             if run.get("credentials") else None)
+    with bus.Bus(run["endpoint"], run["run"], "supervisor", 1, login) as b:
         reply = b.ask(topics.SUPERVISOR_QUERY, params, timeout_s=10.0)
     if reply is None:
         print(f"error: the supervisor of run {run['run']} did not answer", file=sys.stderr)
@@ -156,4 +173,6 @@ def main(argv=None) -> None:
                         format="%(asctime)s supervisor %(levelname)s %(message)s")
     if args.command == "up":
         raise SystemExit(cmd_up(args, p))
+    if args.command == "router":
+        raise SystemExit(router.run(args, p))
     raise SystemExit(cmd_fault(args, p))

@@ -8,8 +8,10 @@ with ``--join``), ``stop`` (SIGSTOP: a hung vehicle) and ``cont`` (SIGCONT). The
 come from the command line (``python -m supervisor kill 3``, through the queryable of
 :meth:`Fleet.answer`) or from the scenario's ``[[faults]]``.
 
-Runs announce themselves in a registry folder (``registry_dir()``), so that the fault commands
-find the running supervisor by run id, or the only one running.
+Runs announce themselves in a registry folder (``registry_dir()``, private to the user), so that
+the fault commands find the running supervisor by run id, or the only one running, and its
+credentials. Each child is handed the path of its own credentials file in the environment
+(:data:`uuvsim.access.CREDENTIALS_ENV`), never a secret on its command line.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from uuvsim import access
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
@@ -59,7 +62,8 @@ class Fleet:
     threads while the main loop polls)."""
 
     def __init__(self, scenario: Scenario, scenario_path: Path, endpoint: str, run_id: str,
-                 out_dir: Path, deadline_s: float, realtime: float | None = None):
+                 out_dir: Path, deadline_s: float, realtime: float | None = None,
+                 credentials: Path | None = None, tls: tuple[Path, Path, Path] | None = None):
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.endpoint = endpoint
@@ -67,6 +71,9 @@ class Fleet:
         self.out_dir = out_dir
         self.deadline_s = deadline_s
         self.realtime = realtime
+        #: The run's credentials folder (uuvsim.access), or None (a router without login).
+        self.credentials = credentials
+        self.tls = tls
         self.children: dict[str, Child] = {}
         self.retired: list[Child] = []
         self.lock = threading.RLock()
@@ -94,7 +101,18 @@ class Fleet:
             cmd += ["--realtime", repr(self.realtime)]
         if self.realtime is not None and role in ("vehicle", "channel"):
             cmd.append("--realtime")
+        if self.tls is not None:
+            cmd += ["--tls", *map(str, self.tls)]
         return cmd
+
+    def environment(self, role: str, ident: int | None) -> dict[str, str]:
+        """The child's environment: ours, with the path of its own credentials file."""
+        env = dict(os.environ)
+        env.pop(access.CREDENTIALS_ENV, None)
+        if self.credentials is not None:
+            name = access.user(role, 0 if ident is None else ident)
+            env[access.CREDENTIALS_ENV] = str(self.credentials / f"{name}.json")
+        return env
 
     def spawn(self, role: str, ident: int | None, join: bool = False) -> Child:
         name = role if ident is None else f"{role}-{ident}"
@@ -102,7 +120,8 @@ class Fleet:
         with open(log_path, "ab") as handle:
             popen = subprocess.Popen(self.command(role, ident, join), stdout=handle,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True)
+                                     start_new_session=True,
+                                     env=self.environment(role, ident))
         child = Child(role, 0 if ident is None else ident, popen, log_path)
         with self.lock:
             old = self.children.get(child.name)
@@ -123,6 +142,7 @@ class Fleet:
         commands, and for tests that must clean up even after a supervisor crash)."""
         with self.lock:
             data = {"run": self.run_id, "endpoint": self.endpoint,
+                    "credentials": None if self.credentials is None else str(self.credentials),
                     "supervisor_pid": os.getpid(),
                     "children": {c.name: c.popen.pid for c in self.children.values()},
                     "retired": [c.popen.pid for c in self.retired]}
@@ -248,11 +268,18 @@ def registry_dir() -> Path:
     return path
 
 
-def register(run_id: str, endpoint: str, out_dir: Path) -> Path:
+def register(run_id: str, endpoint: str, out_dir: Path,
+             credentials: Path | None = None) -> Path:
     path = registry_dir() / f"{run_id}.json"
     _write_json(path, {"run": run_id, "endpoint": endpoint, "pid": os.getpid(),
-                       "out": str(out_dir.resolve())})
+                       "out": str(out_dir.resolve()),
+                       "credentials": None if credentials is None else str(credentials)})
     return path
+
+
+def credentials_dir(run_id: str) -> Path:
+    """Where a run's own router keeps its credentials: a private folder of the registry."""
+    return registry_dir() / f"{run_id}.credentials"
 
 
 def running() -> list[dict]:

@@ -1,17 +1,19 @@
 """``supervisor up``: runs a scenario as one OS process per role, or in-process, and records it.
 
-The supervisor opens the Zenoh router on 127.0.0.1 (kernel-chosen port) unless ``--connect``
-names an existing one, starts ``ocean``, ``leader``, ``channel`` and one ``vehicle`` per
-follower (supervisor.fleet), and subscribes to ``plant``, ``telemetry``, ``channel`` and
-``health``: it is the only writer of ``run.rrd`` and ``summary.json``. Children are ended by
-their PIDs (SIGTERM, then SIGKILL), also when the supervisor is interrupted; their logs are
-``<role>.log`` in the run folder.
+The supervisor opens the Zenoh router on 127.0.0.1 (kernel-chosen port), with per-run
+credentials and the run's access control (uuvsim.access), unless ``--connect`` names an
+existing router (then ``--credentials`` is that router's folder, from ``supervisor router``). It
+starts ``ocean``, ``leader``, ``channel`` and one ``vehicle`` per follower (supervisor.fleet),
+and subscribes to ``plant``, ``telemetry``, ``channel`` and ``health``: it is the only writer of
+``run.rrd`` and ``summary.json``. Children are ended by their PIDs (SIGTERM, then SIGKILL), also
+when the supervisor is interrupted; their logs are ``<role>.log`` in the run folder.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import shutil
 import sys
 import threading
 import time
@@ -21,9 +23,9 @@ from pathlib import Path
 from leader.path import ReferencePath
 from supervisor import inprocess
 from supervisor import summary as summary_mod
-from supervisor.fleet import Fleet, register
+from supervisor.fleet import Fleet, credentials_dir, register
 from supervisor.recording import Recorder
-from uuvsim import bus, codec, topics
+from uuvsim import access, bus, codec, topics
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
@@ -169,7 +171,9 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
 
 def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id: str,
                   stop: threading.Event, connect: str | None, deadline_s: float,
-                  record: bool = True, realtime: float | None = None) -> tuple[dict, int]:
+                  record: bool = True, realtime: float | None = None,
+                  credentials: Path | None = None,
+                  tls: tuple[Path, Path, Path] | None = None) -> tuple[dict, int]:
     """Runs the fleet as processes; returns (summary, exit status).
 
     The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
@@ -177,9 +181,12 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     without it (status 1 at the end); the leader likewise.
     """
     start = time.perf_counter()
-    router = None
+    router = own_credentials = None
     if connect is None:
-        router, endpoint = bus.open_router()
+        own_credentials = credentials = access.write(credentials_dir(run_id),
+                                                     access.users(scenario.follower_ids))
+        router, endpoint = bus.open_router(credentials=credentials,
+                                           acl=access.acl(run_id, scenario.follower_ids))
     else:
         endpoint = connect
     status = 0
@@ -188,13 +195,16 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     progress = Progress(scenario)
     if realtime is not None:
         deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
-    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s, realtime)
+    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s, realtime,
+                  credentials, tls)
+    login = None if credentials is None else credentials / "supervisor.json"
     scheduled = sorted((f.step(scenario.dt_s), n, f) for n, f in enumerate(scenario.faults)
                        if f.action != "outage")
     registration = None
     reported: set[int] = set()
     try:
-        with bus.Bus(endpoint, run_id, "supervisor", 0) as b:
+        with bus.Bus(endpoint, run_id, "supervisor", 0, login,
+                     bus.Tls(*tls) if tls else None) as b:
             b.subscribe(topics.PLANT, collector.on_plant)
             b.subscribe(topics.TELEMETRY, collector.on_telemetry)
             b.subscribe(topics.CHANNEL, collector.on_channel)
@@ -203,7 +213,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             fleet.before_restart = lambda i: _hold_clock(b, i)
             b.declare_alive()
             fleet.start_all()
-            registration = register(run_id, endpoint, out_dir)
+            registration = register(run_id, endpoint, out_dir, credentials)
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
                      len(fleet.children), out_dir)
             while not stop.is_set():
@@ -252,6 +262,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             recorder.close()
         if router is not None:
             router.close()
+        if own_credentials is not None:
+            shutil.rmtree(own_credentials, ignore_errors=True)
         if registration is not None:
             registration.unlink(missing_ok=True)
     if status == 0 and collector.next_step < scenario.steps:

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -18,7 +19,7 @@ from rerun.chunk import RrdReader
 from ocean import node as ocean_node
 from supervisor import inprocess
 from tests.conftest import pid_alive
-from uuvsim import bus, codec, scenario, topics
+from uuvsim import access, bus, codec, scenario, topics
 
 TIMEOUT_S = 240
 
@@ -51,7 +52,8 @@ def _wait_step(out, step: int, timeout_s: float = 120.0) -> int:
     while not (out / "processes.json").exists() and time.monotonic() < deadline:
         time.sleep(0.1)
     info = json.loads((out / "processes.json").read_text())
-    with bus.Bus(info["endpoint"], info["run"], "supervisor", 1) as b:
+    login = Path(info["credentials"]) / f"{access.CLI}.json"
+    with bus.Bus(info["endpoint"], info["run"], "supervisor", 1, login) as b:
         while time.monotonic() < deadline:
             reply = b.ask(topics.SUPERVISOR_QUERY, "action=status", timeout_s=2.0)
             now = json.loads(reply)["step"] if reply is not None else -1
@@ -196,12 +198,14 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
     return [rng.bytes(64), oversize, non_finite, wrong_version, spoofed]
 
 
-def _fuzz(endpoint: str, run: str, ids) -> int:
+def _fuzz(endpoint: str, run: str, ids, credentials: Path) -> int:
+    """Garbage on every stream, sent with the credentials of a linked router (which may put
+    everything, so that the garbage reaches the receivers' own checks)."""
     sent = 0
-    with bus.Bus(endpoint, run, "fuzzer", 0) as b:
+    with bus.Bus(endpoint, run, "fuzzer", 0, credentials / f"{access.ROUTER}.json") as b:
         for stream in topics.STREAMS:
             for ident in (ids if stream.per_id else [None]):
-                key = b.keys.key(stream, ident)
+                key = b.keys.key(stream, ident, ("vehicle", 1) if stream.by_sender else None)
                 for payload in _garbage(stream, ident):
                     # BLOCK: with the default DROP a loaded machine may lose some of them.
                     b.session.put(key, payload,
@@ -216,11 +220,14 @@ def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smok
     p = supervisors.start(out, "--scenario", "smoke")
     _wait_step(out, 40)
     info = json.loads((out / "processes.json").read_text())
-    sent = _fuzz(info["endpoint"], info["run"], smoke.follower_ids)
+    sent = _fuzz(info["endpoint"], info["run"], smoke.follower_ids, Path(info["credentials"]))
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
-    assert s["rejected_messages"] == sent == 100
+    # every garbage message is rejected by each of its receivers: one per stream, but the
+    # clock's five pieces reach the leader and every vehicle
+    assert sent == 100
+    assert s["rejected_messages"] == sent + 5 * len(smoke.follower_ids)
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]
 

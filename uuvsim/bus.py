@@ -4,6 +4,10 @@
   listens on ``tcp/127.0.0.1:0`` and the kernel-chosen port is read back from the admin space, so
   parallel runs never collide; every other process is a client of that router (a router hub with
   client leaves is the topology that delivers leaf to leaf).
+- A router opened with a credentials folder (:mod:`uuvsim.access`) admits only clients that log
+  in with a user and password of its dictionary, and applies the run's access control list; a
+  client logs in with the user and password of its credentials file.
+- ``tls/`` endpoints use mutual TLS with the certificate, key and CA of :class:`Tls`.
 - Publishers use BLOCK congestion control: with the default DROP, loopback loses messages under
   load, and lockstep would then wait for them until the deadline.
 - A process holding a callback subscriber never exits unless its session is closed, so
@@ -20,10 +24,12 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
-from uuvsim import codec, topics
+from uuvsim import access, codec, topics
 
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 #: Liveliness lease (ms): a hung (SIGSTOPped) process is declared dead after about this long.
@@ -37,8 +43,28 @@ POLL_S = 0.05
 log = logging.getLogger(__name__)
 
 
-def config(mode: str, listen=(), connect=(), admin: bool = False) -> zenoh.Config:
-    """A Zenoh config for ``mode`` with explicit endpoints and no scouting."""
+@dataclass(frozen=True)
+class Tls:
+    """PEM files for mutual TLS on ``tls/`` endpoints: this side's certificate and key, and the
+    CA that signed the other side's."""
+
+    certificate: Path
+    key: Path
+    ca: Path
+
+    def check(self) -> None:
+        for name in ("certificate", "key", "ca"):
+            path = Path(getattr(self, name))
+            if not path.is_file():
+                raise ValueError(f"TLS {name} {path}: no such file")
+
+
+def config(mode: str, listen=(), connect=(), admin: bool = False,
+           login: tuple[str, str] | None = None, dictionary: Path | None = None,
+           acl: dict | None = None, tls: Tls | None = None) -> zenoh.Config:
+    """A Zenoh config for ``mode`` with explicit endpoints and no scouting; ``login`` (user,
+    password) to log in to a router, ``dictionary`` and ``acl`` for a router that checks who
+    comes in and what they say."""
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -50,12 +76,40 @@ def config(mode: str, listen=(), connect=(), admin: bool = False) -> zenoh.Confi
         c.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     if admin:
         c.insert_json5("adminspace/enabled", "true")
+    usrpwd = {}
+    if login is not None:
+        usrpwd.update(user=login[0], password=login[1])
+    if dictionary is not None:
+        usrpwd["dictionary_file"] = str(dictionary)
+    if usrpwd:
+        c.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    if acl is not None:
+        c.insert_json5("access_control", json.dumps(acl))
+    if tls is not None:
+        tls.check()
+        c.insert_json5("transport/link/tls", json.dumps({
+            "root_ca_certificate": str(tls.ca), "enable_mtls": True,
+            "listen_private_key": str(tls.key), "listen_certificate": str(tls.certificate),
+            "connect_private_key": str(tls.key), "connect_certificate": str(tls.certificate),
+            "verify_name_on_connect": False}))
     return c
 
 
-def open_router(listen: str = LOOPBACK_LISTEN) -> tuple[zenoh.Session, str]:
-    """Opens a router session on ``listen`` and returns it with the endpoint clients should use."""
-    session = zenoh.open(config("router", [listen], admin=True))
+def open_router(listen: str = LOOPBACK_LISTEN, credentials: Path | None = None,
+                acl: dict | None = None, connect=(), tls: Tls | None = None
+                ) -> tuple[zenoh.Session, str]:
+    """Opens a router session on ``listen`` and returns it with the endpoint clients should use.
+
+    With a ``credentials`` folder (:func:`uuvsim.access.write`) the router admits only the users
+    of its dictionary and applies ``acl``; it logs in to the routers of ``connect`` (another
+    host's) as :data:`uuvsim.access.ROUTER`.
+    """
+    login = dictionary = None
+    if credentials is not None:
+        login = access.read(Path(credentials) / f"{access.ROUTER}.json")
+        dictionary = Path(credentials) / access.DICTIONARY
+    session = zenoh.open(config("router", [listen], connect, admin=True, login=login,
+                                dictionary=dictionary, acl=acl, tls=tls))
     try:
         locators: list[str] = []
         for reply in session.get(f"@/{session.zid()}/router", timeout=5.0):
@@ -63,6 +117,8 @@ def open_router(listen: str = LOOPBACK_LISTEN) -> tuple[zenoh.Session, str]:
                 locators = json.loads(reply.ok.payload.to_string()).get("locators", [])
         host = listen.rsplit(":", 1)[0]
         chosen = [loc for loc in locators if loc.startswith(host + ":")]
+        if host.split("/")[-1] in ("0.0.0.0", "[::]"):   # every interface: any will do
+            chosen = sorted(locators, key=lambda loc: "127.0.0.1" not in loc)
         if not chosen:
             raise RuntimeError(f"router did not report a locator on {host}: {locators}")
         return session, chosen[0]
@@ -74,12 +130,17 @@ def open_router(listen: str = LOOPBACK_LISTEN) -> tuple[zenoh.Session, str]:
 class Bus:
     """One process's session on the run's bus, with its role and id."""
 
-    def __init__(self, connect: str, run: str, role: str, ident: int):
+    def __init__(self, connect: str, run: str, role: str, ident: int,
+                 credentials: Path | None = None, tls: Tls | None = None):
+        """A client session on the router at ``connect``, logged in with the user and password
+        of the ``credentials`` file (None: without; only a router without authentication lets
+        it in)."""
         if role not in codec.ROLES:
             raise ValueError(f"unknown role {role!r}")
         self.keys = topics.Keys(run)
         self.role, self.ident = role, ident
-        self.session = zenoh.open(config("client", connect=[connect]))
+        login = access.read(credentials) if credentials is not None else None
+        self.session = zenoh.open(config("client", connect=[connect], login=login, tls=tls))
         self.rejected = 0
         self._reasons: set[str] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -105,7 +166,8 @@ class Bus:
 
     def publish(self, stream: topics.Stream, ident: int | None, step: int, body) -> None:
         """Publishes ``body`` on ``stream`` (for vehicle ``ident``), stamped with ``step``."""
-        key = self.keys.key(stream, ident)
+        sender = (self.role, self.ident) if stream.by_sender else None
+        key = self.keys.key(stream, ident, sender)
         with self._lock:  # callbacks publish too
             pub = self._publishers.get(key)
             if pub is None:
@@ -130,10 +192,13 @@ class Bus:
 
     def subscribe(self, stream: topics.Stream,
                   handler: Callable[[codec.Message, int | None], None],
-                  ident: int | None = None) -> None:
+                  ident: int | None = None,
+                  steps: Callable[[int], bool] | None = None) -> None:
         """Calls ``handler(message, key_id)`` for every valid message on ``stream``.
 
-        ``ident`` None subscribes to every id of a per-vehicle stream. Runs on Zenoh's thread.
+        ``ident`` None subscribes to every id of a per-vehicle stream. ``steps``: whether a
+        message stamped with that step can be legitimate (uuvsim.node.StepWindow); one that
+        cannot is rejected and counted. Runs on Zenoh's thread.
         """
         expr = self.keys.key(stream, ident) if ident is not None else self.keys.all(stream)
 
@@ -144,6 +209,13 @@ class Bus:
                     raise codec.CodecError(f"key {sample.key_expr} is not a {stream.name} key")
                 message = codec.decode(sample.payload.to_bytes(), expect=stream.kind)
                 topics.check(stream, key_id, message)
+                if stream.by_sender and self.keys.sender(str(sample.key_expr)) != (
+                        message.role, message.id):
+                    raise codec.CodecError(f"{stream.name}: sender {message.role} "
+                                           f"{message.id} does not match the key (spoofed)")
+                if steps is not None and not steps(message.step):
+                    raise codec.CodecError(f"{stream.name}: step {message.step} out of range "
+                                           f"(from {message.role} {message.id})")
             except (codec.CodecError, ValueError) as err:
                 self.reject(f"{stream.name}: {str(err).split(':')[0]}", str(err))
                 return

@@ -15,8 +15,9 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
-from uuvsim import bus, codec, scenario, topics
+from uuvsim import access, bus, codec, scenario, topics
 
 #: Default wall-clock deadline of one wait (s): a producer silent for longer is skipped.
 DEFAULT_DEADLINE_S = 5.0
@@ -50,6 +51,12 @@ def parser(role: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--start-step", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--supervisor-pid", type=int, help="end when this process (the parent "
                    "that started us) is gone")
+    p.add_argument("--credentials", type=Path, default=os.environ.get(access.CREDENTIALS_ENV),
+                   help=f"this process's credentials file (default: ${access.CREDENTIALS_ENV}; "
+                   f"none: connect without logging in)")
+    p.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
+                   help="mutual TLS for a tls/ endpoint: this side's certificate and key, "
+                   "and the CA")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -114,6 +121,37 @@ DEATH_GRACE_S = 0.25
 #: back (s) before it ends: its own Zenoh session may just have been reset (a process that was
 #: stopped loses its session; on SIGCONT every token is first seen to leave, then to return).
 RECONNECT_GRACE_S = 5.0
+
+
+#: Steps beyond T_max by which a message may lead the step its receiver is at (a join a few
+#: steps ahead, the channel's inbox of the next step, a publication racing its clock).
+STEP_LEAD_MARGIN = 10
+
+
+class StepWindow:
+    """The steps a lockstep process accepts messages for: 0 to its reference step + T_max +
+    STEP_LEAD_MARGIN. The reference is the process's own step, or the newest step of the
+    ocean's clock it has heard (:meth:`advance`), whichever is later.
+
+    A message stamped beyond can only be forged or corrupt: it is rejected and counted
+    (Bus.subscribe ``steps``), never taken for "the run went on without me".
+    """
+
+    def __init__(self, scenario, start_step: int):
+        self.lead = scenario.channel.t_max + STEP_LEAD_MARGIN
+        self.reference = start_step
+        #: The newest step of the ocean's clock heard (-1: none yet).
+        self.clock = -1
+
+    def advance(self, step: int) -> None:
+        self.reference = max(self.reference, step)
+
+    def on_clock(self, step: int) -> None:
+        self.clock = max(self.clock, step)
+        self.advance(step)
+
+    def __call__(self, step: int) -> bool:
+        return 0 <= step <= self.reference + self.lead
 
 
 class Liveness:
@@ -242,8 +280,13 @@ def report_health(b: bus.Bus, step: int, final: bool = False) -> None:
 
 
 def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:
+    tls = bus.Tls(*args.tls) if args.tls else None
     try:
-        return bus.Bus(args.connect, args.run, role, ident)
+        return bus.Bus(args.connect, args.run, role, ident, args.credentials, tls)
+    except ValueError as err:   # a credentials or TLS file that cannot be used
+        log.error("%s", err)
+        sys.exit(2)
     except Exception as err:  # zenoh raises its own ZError
-        log.error("cannot connect to %s: %s", args.connect, err)
+        log.error("cannot connect to %s%s: %s", args.connect,
+                  "" if args.credentials else " (without credentials)", err)
         sys.exit(1)

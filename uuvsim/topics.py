@@ -24,6 +24,9 @@ class Stream:
     roles: tuple[str, ...]
     #: True: the key ends in a vehicle id (``state/3``); False: one key for the run.
     per_id: bool
+    #: True: the key ends in the sender's role and id (``health/vehicle/3``), so that the
+    #: router's access control can tell whose it is.
+    by_sender: bool = False
 
 
 STATE = Stream("state", codec.State, ("ocean",), True)
@@ -34,8 +37,9 @@ TELEMETRY = Stream("telemetry", codec.Telemetry, ("vehicle",), True)
 CLOCK = Stream("clock", codec.Clock, ("ocean",), False)
 PLANT = Stream("plant", codec.PlantTruth, ("ocean",), False)
 CHANNEL = Stream("channel", codec.ChannelReport, ("channel",), False)
-#: Every process's running count of rejected messages; the envelope says who it is.
-HEALTH = Stream("health", codec.Health, ("ocean", "leader", "channel", "vehicle"), False)
+#: Every process's running count of rejected messages, under its own role and id.
+HEALTH = Stream("health", codec.Health, ("ocean", "leader", "channel", "vehicle"), False,
+                by_sender=True)
 #: Requests to the supervisor (kill, restart, status, ...) and its orders to processes.
 CONTROL = Stream("control", codec.Control, ("supervisor", "ocean"), False)
 STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, HEALTH, CONTROL)
@@ -62,13 +66,22 @@ class Keys:
         self.run = check_run_id(run)
         self.base = f"{PREFIX}/{run}"
 
-    def key(self, stream: Stream, ident: int | None = None) -> str:
+    def key(self, stream: Stream, ident: int | None = None,
+            sender: tuple[str, int] | None = None) -> str:
+        """The key of ``stream`` (for vehicle ``ident``; sent by ``sender`` = (role, id))."""
         if stream.per_id != (ident is not None):
             raise ValueError(f"stream {stream.name}: per_id={stream.per_id}, ident={ident}")
+        if stream.by_sender != (sender is not None):
+            raise ValueError(f"stream {stream.name}: by_sender={stream.by_sender}, "
+                             f"sender={sender}")
+        if sender is not None:
+            return f"{self.base}/{stream.name}/{sender[0]}/{sender[1]}"
         return f"{self.base}/{stream.name}" + (f"/{ident}" if ident is not None else "")
 
     def all(self, stream: Stream) -> str:
         """The key expression matching every key of ``stream``."""
+        if stream.by_sender:
+            return f"{self.base}/{stream.name}/*/*"
         return f"{self.base}/{stream.name}" + ("/*" if stream.per_id else "")
 
     def alive(self, role: str = "*", ident: int | str = "*", incarnation: str = "*") -> str:
@@ -78,7 +91,8 @@ class Keys:
         return f"{self.base}/{name}"
 
     def parse(self, key: str) -> tuple[Stream, int | None]:
-        """The stream and id of a key of this run; ValueError for anything else."""
+        """The stream and id of a key of this run; ValueError for anything else (see
+        :meth:`sender` for the sender in a ``by_sender`` key)."""
         if not key.startswith(self.base + "/"):
             raise ValueError(f"key {key!r} is not in run {self.run!r}")
         parts = key[len(self.base) + 1:].split("/")
@@ -89,9 +103,21 @@ class Keys:
             if len(parts) != 2 or not parts[1].isdigit() or len(parts[1]) > 6:
                 raise ValueError(f"key {key!r}: expected {stream.name}/<id>")
             return stream, int(parts[1])
+        if stream.by_sender:
+            self.sender(key)
+            return stream, None
         if len(parts) != 1:
             raise ValueError(f"key {key!r}: unexpected suffix")
         return stream, None
+
+
+    def sender(self, key: str) -> tuple[str, int]:
+        """(role, id) at the end of a ``by_sender`` key; ValueError for anything else."""
+        parts = key[len(self.base) + 1:].split("/")
+        if (len(parts) != 3 or parts[1] not in codec.ROLES or not parts[2].isdigit()
+                or len(parts[2]) > 6):
+            raise ValueError(f"key {key!r}: expected {parts[0]}/<role>/<id>")
+        return parts[1], int(parts[2])
 
 
 def check(stream: Stream, ident: int | None, message: codec.Message) -> None:

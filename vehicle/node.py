@@ -1,10 +1,12 @@
 """The vehicle process: the DRMPC controller of one follower, in lockstep.
 
-Per step k it waits for ``state/i`` and ``rx/i`` of step k, runs
+Per step k it waits for ``state/i`` and ``rx/i`` of step k (messages stamped far ahead are
+rejected: uuvsim.node.StepWindow), runs
 :meth:`vehicle.controller.DrmpcController.step`, and publishes ``cmd/i`` (its thrust),
 ``tx/i`` (its packet, or an explicit "nothing sent") and ``telemetry/i``. Started with
-``--join`` (a restart), or after it fell behind (it was stopped, or was too slow), it asks the
-ocean for the step to join at and starts there from its true state.
+``--join`` (a restart), or after it fell behind (the ocean's clock went past its step: it was
+stopped, or too slow), it asks the ocean for the step to join at and starts there from its
+true state.
 """
 
 from __future__ import annotations
@@ -28,19 +30,29 @@ def run(args, scenario: Scenario, log) -> int:
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
     stop = node.Stopper(args.supervisor_pid)
+    window = node.StepWindow(scenario, args.start_step)
+
+    def on_clock(m, _i) -> None:
+        window.on_clock(m.step)
+        mailbox.notify()
+
     with node.connect(args, ROLE, i, log) as b:
         b.subscribe(topics.STATE, lambda m, _i: mailbox.put(topics.STATE, i, m.step, m.body),
-                    ident=i)
+                    ident=i, steps=window)
         b.subscribe(topics.INBOX, lambda m, _i: mailbox.put(topics.INBOX, i, m.step, m.body),
-                    ident=i)
+                    ident=i, steps=window)
+        b.subscribe(topics.CLOCK, on_clock)
         b.watch_alive(live.on_change)
         b.declare_alive()
         k = node.join(b, i, log) if args.join else args.start_step
         timeout = node.START_TIMEOUT_S
         while k < scenario.steps and not stop:
+            window.advance(k)
+
             def ready(k=k) -> bool:
-                return bool(stop) or (mailbox.has(topics.STATE, i, k)
-                                      and mailbox.has(topics.INBOX, i, k))
+                behind = window.clock > k and not args.realtime
+                return bool(stop) or behind or (mailbox.has(topics.STATE, i, k)
+                                                and mailbox.has(topics.INBOX, i, k))
             got = mailbox.wait(ready, timeout)
             if stop:
                 break
@@ -50,11 +62,12 @@ def run(args, scenario: Scenario, log) -> int:
                 log.debug("behind the wall clock: step %d -> %d", k, newest)
                 k = newest
                 continue
-            if newest is not None and newest > k:
-                # The ocean went on without us (we were stopped, or too slow): we are no longer
-                # a member. Join again, from the true state and with no neighbour information.
+            if window.clock > k and not args.realtime:
+                # The ocean's clock went on without us (we were stopped, or too slow): we are
+                # no longer a member. Join again, from the true state and with no neighbour
+                # information.
                 log.warning("fell behind at step %d (the ocean is at %d): joining again",
-                            k, newest)
+                            k, window.clock)
                 k = node.join(b, i, log)
                 controller.started = False
                 mailbox.discard_before(k)

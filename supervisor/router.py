@@ -1,0 +1,69 @@
+"""``python -m supervisor router``: a standalone Zenoh router from the package itself.
+
+For runs across hosts (README "On several hosts"): it listens on ``--listen``, admits only the
+users of its credentials folder (written at first start, or reused: routers linked to each other
+share one folder), applies the access control of :func:`uuvsim.access.acl` for any run with the
+followers of ``--scenario``, and links to the routers of ``--connect``. ``--tls CERT KEY CA``
+gives mutual TLS on ``tls/`` endpoints. It runs until Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+
+from uuvsim import access, bus, scenario
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("router", help="a standalone Zenoh router with login and access control")
+    r.add_argument("--listen", default="tcp/127.0.0.1:7447",
+                   help="endpoint to listen on (default tcp/127.0.0.1:7447; tls/HOST:PORT "
+                        "with --tls)")
+    r.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to link to (repeatable)")
+    r.add_argument("--credentials", type=Path, required=True, metavar="DIR",
+                   help="credentials folder: written if it does not exist, else used as it is")
+    r.add_argument("--scenario", default="sim2",
+                   help="whose followers may log in (default sim2: ids 1-6)")
+    r.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
+                   help="mutual TLS: this router's certificate and key, and the CA")
+
+
+def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
+    try:
+        ids = scenario.load(args.scenario).follower_ids
+    except scenario.ScenarioError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    folder = args.credentials
+    if (folder / access.DICTIONARY).is_file():
+        missing = [u for u in access.users(ids) if not (folder / f"{u}.json").is_file()]
+        if missing:
+            p.exit(2, f"{p.prog}: error: --credentials {folder}: no file for {missing} "
+                      f"(written for another scenario's fleet?)\n")
+    elif folder.exists() and any(folder.iterdir()):
+        p.exit(2, f"{p.prog}: error: --credentials {folder}: not empty and not a credentials "
+                  f"folder\n")
+    else:
+        access.write(folder, access.users(ids))
+    tls = bus.Tls(*args.tls) if args.tls else None
+    try:
+        session, endpoint = bus.open_router(args.listen, folder, access.acl("*", ids),
+                                            args.connect, tls)
+    except ValueError as err:
+        p.exit(2, f"{p.prog}: error: {err}\n")
+    except Exception as err:  # zenoh's ZError
+        p.exit(1, f"{p.prog}: error: cannot open a router on {args.listen}: {err}\n")
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    print(f"router on {endpoint}; credentials in {folder}", flush=True)
+    print(f"  python -m supervisor up --connect {endpoint} --credentials {folder} ...",
+          flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0

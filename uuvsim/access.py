@@ -1,0 +1,134 @@
+"""Who may speak on a run's bus: per-run credentials and the router's access control (pure).
+
+Every process of a run logs in to the router with its own user name and a password drawn for this
+run (Zenoh user-password authentication), and the router's access control list (default deny)
+lets each user put only on its own streams (docs/architecture.md section 5):
+
+- ``ocean``: ``state/*``, ``clock``, ``plant``, ``control`` (join announcements); answers the
+  ``join`` and ``hold`` queries;
+- ``leader``: ``tx/0``; ``channel``: ``rx/*``, ``channel``;
+- ``vehicle-<i>``: ``cmd/<i>``, ``tx/<i>``, ``telemetry/<i>``; asks ``join``;
+- ``supervisor``: ``control``; answers ``supervisor``, asks ``hold``; ``cli`` (the fault
+  commands): asks ``supervisor``;
+- ``router``: a router linked to this one (another host) carries everyone's messages.
+
+Each may publish ``health`` and hold a liveliness token only under its own role and id. Every
+user may subscribe to and receive everything of the run. A client without credentials, or with
+a wrong password, cannot connect.
+
+Credentials are files in a private folder (mode 0700, files 0600): ``users.txt``, the router's
+dictionary (``user:password`` lines), and one ``<user>.json`` per user. A process is handed the
+path of its own file in :data:`CREDENTIALS_ENV`, never a secret on its command line. Nothing here
+imports zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from pathlib import Path
+
+from uuvsim import topics
+
+#: The environment variable that holds the path of a process's credentials file.
+CREDENTIALS_ENV = "UUVF_CREDENTIALS"
+#: The router's dictionary file in a credentials folder.
+DICTIONARY = "users.txt"
+SINGLE = ("ocean", "leader", "channel", "supervisor")
+CLI = "cli"
+ROUTER = "router"
+_ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def user(role: str, ident: int) -> str:
+    """The user name of a process: its role, or ``vehicle-<i>``."""
+    if role == "vehicle":
+        return f"vehicle-{ident}"
+    if role not in SINGLE:
+        raise ValueError(f"no user for role {role!r}")
+    return role
+
+
+def users(ids) -> list[str]:
+    """Every user of a run with followers ``ids``."""
+    return [*SINGLE, *(user("vehicle", i) for i in ids), CLI, ROUTER]
+
+
+def write(folder: Path, names: list[str]) -> Path:
+    """Draws a password for every user and writes the credentials folder; returns it."""
+    folder = Path(folder)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(folder, 0o700)
+    passwords = {name: secrets.token_urlsafe(24) for name in names}
+    _private(folder / DICTIONARY, "".join(f"{n}:{p}\n" for n, p in passwords.items()))
+    for name, password in passwords.items():
+        _private(folder / f"{name}.json", json.dumps({"user": name, "password": password}))
+    return folder
+
+
+def _private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+def read(path: Path) -> tuple[str, str]:
+    """(user, password) from a credentials file; ValueError naming the file otherwise."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        return str(data["user"]), str(data["password"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"credentials file {path}: cannot be used ({err})") from None
+
+
+def acl(run: str, ids) -> dict:
+    """The router's ``access_control`` config for run ``run`` ("*": any run) and followers
+    ``ids``: default deny, and the rules of the module docstring."""
+    base = f"{topics.PREFIX}/{run}"
+    rules, subjects, policies = [], [], []
+
+    def allow(flows: list[str], messages: list[str], keys: list[str]) -> str:
+        rule = f"r{len(rules)}"
+        rules.append({"id": rule, "permission": "allow", "flows": flows, "messages": messages,
+                      "key_exprs": [f"{base}/{k}" for k in keys]})
+        return rule
+
+    def grant(name: str, *own: str) -> None:
+        subjects.append({"id": name, "usernames": [name]})
+        policies.append({"id": f"p-{name}", "subjects": [name], "rules": [*common, *own]})
+
+    # everyone: declare subscribers, see tokens, and receive what the router forwards
+    common = [allow(["ingress"], ["declare_subscriber", "declare_liveliness_subscriber",
+                                       "liveliness_query"], ["**"]),
+              allow(["egress"], _ALL_MESSAGES, ["**"])]
+
+    def speaks(role: str, ident: int, puts: list[str]) -> list[str]:
+        alive = f"{topics.ALIVE}/{role}/{ident}/*"
+        health = f"{topics.HEALTH.name}/{role}/{ident}"
+        return [allow(["ingress"], ["put"], [*puts, health]),
+                allow(["ingress"], ["liveliness_token"], [alive])]
+
+    def answers(*names: str) -> str:
+        return allow(["ingress"], ["declare_queryable", "reply"], list(names))
+
+    def asks(*names: str) -> str:
+        return allow(["ingress"], ["query"], list(names))
+
+    s = topics
+    grant("ocean", *speaks("ocean", 0, [f"{s.STATE.name}/*", s.CLOCK.name, s.PLANT.name,
+                                        s.CONTROL.name]),
+          answers(s.JOIN_QUERY, s.HOLD_QUERY))
+    grant("leader", *speaks("leader", 0, [f"{s.TX.name}/0"]))
+    grant("channel", *speaks("channel", 0, [f"{s.INBOX.name}/*", s.CHANNEL.name]))
+    for i in ids:
+        grant(user("vehicle", i), *speaks("vehicle", i, [
+            f"{s.COMMAND.name}/{i}", f"{s.TX.name}/{i}", f"{s.TELEMETRY.name}/{i}"]),
+            asks(s.JOIN_QUERY))
+    grant("supervisor", *speaks("supervisor", 0, [s.CONTROL.name]),
+          answers(s.SUPERVISOR_QUERY), asks(s.HOLD_QUERY))
+    grant(CLI, asks(s.SUPERVISOR_QUERY))
+    grant(ROUTER, allow(["ingress"], _ALL_MESSAGES, ["**"]))
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
