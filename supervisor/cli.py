@@ -34,6 +34,23 @@ def _positive(kind):
     return parse
 
 
+def _run_id(text: str) -> str:
+    try:
+        return topics.check_run_id(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if not (n in fleet.INFRASTRUCTURE or n == "vehicles"
+                                    or (n.startswith("vehicle-") and n[8:].isdigit()))]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown process names {bad or [text]} (use ocean, "
+                                         f"leader, channel, vehicles, vehicle-<id>)")
+    return names
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = node.Parser(prog="python -m supervisor",
                                 description="Run and supervise a multi-UUV co-simulation.")
@@ -56,6 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "'supervisor router'); without: log in to nobody")
     up.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
                     help="with --connect to a tls/ endpoint: mutual TLS files")
+    up.add_argument("--run", type=_run_id, metavar="ID",
+                    help="run id (key namespace; default: made from the run folder), for "
+                         "processes started by hand on other hosts")
+    up.add_argument("--start", type=_names, metavar="NAMES",
+                    help="with --connect: start only these processes, e.g. "
+                         "ocean,leader,channel or vehicle-3 or vehicles (default: all); the "
+                         "others are started by hand, on other hosts")
     up.add_argument("--deadline", type=_positive(float), default=node.DEFAULT_DEADLINE_S,
                     help="wall-clock deadline of every lockstep wait (s)")
     up.add_argument("--realtime", action="store_true",
@@ -92,6 +116,19 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     if (args.credentials or args.tls) and not args.connect:
         p.exit(2, f"{p.prog}: error: --credentials and --tls are for --connect (a run's own "
                   f"router makes its own credentials)\n")
+    if args.start and not args.connect:
+        p.exit(2, f"{p.prog}: error: --start is for --connect (processes on other hosts "
+                  f"need a router they can reach)\n")
+    start = None
+    if args.start:
+        start = {n for n in args.start if n != "vehicles"}
+        if "vehicles" in args.start:
+            start |= {f"vehicle-{i}" for i in sc.follower_ids}
+        unknown = sorted(n for n in start if n.startswith("vehicle-")
+                         and int(n[8:]) not in sc.follower_ids)
+        if unknown:
+            p.exit(2, f"{p.prog}: error: --start {','.join(unknown)}: no such follower in "
+                      f"{sc.name} (followers: {list(sc.follower_ids)})\n")
     if args.credentials and not (args.credentials / "supervisor.json").is_file():
         p.exit(2, f"{p.prog}: error: --credentials {args.credentials}: no supervisor.json "
                   f"(a folder written by 'python -m supervisor router')\n")
@@ -100,7 +137,7 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         p.exit(2, f"{p.prog}: error: --out {out_dir}: folder exists and is not empty "
                   f"(choose another; nothing was overwritten)\n")
     out_dir.mkdir(parents=True, exist_ok=True)
-    run_id = launcher.run_id_for(out_dir)
+    run_id = args.run or launcher.run_id_for(out_dir)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -114,7 +151,7 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         result, status = launcher.run_processes(sc, path, out_dir, run_id, stop, args.connect,
                                                 args.deadline, record,
                                                 args.speed if args.realtime else None,
-                                                args.credentials, args.tls)
+                                                args.credentials, args.tls, start)
     summary.write(result, out_dir)
     print(summary.table(result))
     print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -131,11 +132,14 @@ class Fleet:
         self.write_processes()
         return child
 
-    def start_all(self) -> None:
+    def start_all(self, names: set[str] | None = None) -> None:
+        """Starts every process of the run, or those of ``names`` (ocean, vehicle-3, ...)."""
         for role in INFRASTRUCTURE:
-            self.spawn(role, None)
+            if names is None or role in names:
+                self.spawn(role, None)
         for i in self.scenario.follower_ids:
-            self.spawn("vehicle", i)
+            if names is None or f"vehicle-{i}" in names:
+                self.spawn("vehicle", i)
 
     def write_processes(self) -> None:
         """``processes.json``: run id, router endpoint and every child's PID (for the fault
@@ -154,6 +158,8 @@ class Fleet:
         if i not in self.scenario.follower_ids:
             raise ValueError(f"no vehicle {i} in this run (followers: "
                              f"{list(self.scenario.follower_ids)})")
+        if f"vehicle-{i}" not in self.children:
+            raise ValueError(f"vehicle {i} was not started by this supervisor (another host's)")
         return self.children[f"vehicle-{i}"]
 
     def kill(self, i: int) -> str:
@@ -283,7 +289,8 @@ def credentials_dir(run_id: str) -> Path:
 
 
 def running() -> list[dict]:
-    """The registered runs whose supervisor is still alive (stale entries are removed)."""
+    """The registered runs whose supervisor is still alive (stale entries, and the credentials
+    a killed supervisor left behind, are removed)."""
     out = []
     for path in sorted(registry_dir().glob("*.json")):
         try:
@@ -291,6 +298,7 @@ def running() -> list[dict]:
             os.kill(int(entry["pid"]), 0)
         except ProcessLookupError:
             path.unlink(missing_ok=True)
+            shutil.rmtree(credentials_dir(path.stem), ignore_errors=True)
             continue
         except (OSError, ValueError, KeyError):
             continue

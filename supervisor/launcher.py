@@ -30,6 +30,11 @@ from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
 PROGRESS_EVERY_S = 2.0
+#: How often the supervisor lists the sessions on its router (s), and after how many looks in
+#: a row a session that is none of the run's processes is reported (a process's id comes with
+#: its first health report; a fault command's session lasts well under a second).
+SESSION_CHECK_S = 2.0
+FOREIGN_AFTER = 3
 
 
 @dataclass
@@ -48,6 +53,8 @@ class Collector:
     in_flight: int = 0
     rejected_by: dict[str, int] = field(default_factory=dict)
     cpu_by: dict[str, float] = field(default_factory=dict)
+    #: Zenoh ids of the run's own sessions (every incarnation's, from health reports).
+    zids: set[str] = field(default_factory=set)
     own_rejected: int = 0
 
     def __post_init__(self):
@@ -83,6 +90,8 @@ class Collector:
             self.rejected_by[key] = max(self.rejected_by.get(key, 0), m.body.rejected)
             name = m.role if m.role != "vehicle" else key
             self.cpu_by[name] = max(self.cpu_by.get(name, 0.0), m.body.cpu_s)
+            if m.body.zid:
+                self.zids.add(m.body.zid)
 
     def drain(self) -> None:
         """Adds every plant message that is next in step order."""
@@ -173,12 +182,15 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                   stop: threading.Event, connect: str | None, deadline_s: float,
                   record: bool = True, realtime: float | None = None,
                   credentials: Path | None = None,
-                  tls: tuple[Path, Path, Path] | None = None) -> tuple[dict, int]:
+                  tls: tuple[Path, Path, Path] | None = None,
+                  only: set[str] | None = None) -> tuple[dict, int]:
     """Runs the fleet as processes; returns (summary, exit status).
 
     The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
     the channel dies (status 1). A vehicle that dies unexpectedly is logged and the run goes on
-    without it (status 1 at the end); the leader likewise.
+    without it (status 1 at the end); the leader likewise. ``only``: the names of the
+    processes to start (None: all); the others are someone else's (other hosts), and the run
+    ends when the ocean's last plant message has come.
     """
     start = time.perf_counter()
     router = own_credentials = None
@@ -212,12 +224,14 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             b.queryable(topics.SUPERVISOR_QUERY, fleet.answer)
             fleet.before_restart = lambda i: _hold_clock(b, i)
             b.declare_alive()
-            fleet.start_all()
+            fleet.start_all(only)
             registration = register(run_id, endpoint, out_dir, credentials)
+            sessions = SessionWatch(router, collector, str(b.session.zid()))
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
                      len(fleet.children), out_dir)
             while not stop.is_set():
                 collector.drain()
+                sessions.check()
                 fleet.progress_step = collector.next_step
                 progress.show(collector.next_step, collector.builder.broadcasts,
                               collector.in_flight)
@@ -238,7 +252,10 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                                                if c.role in ("ocean", "channel")),
                               collector.next_step)
                     break
-                if fleet.children["ocean"].popen.poll() is not None:
+                ocean = fleet.children.get("ocean")
+                if ocean is not None and ocean.popen.poll() is not None:
+                    break
+                if ocean is None and collector.next_step >= scenario.steps:
                     break
                 time.sleep(0.05)
             if stop.is_set():
@@ -252,6 +269,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 time.sleep(0.05)
             fleet.end()
             collector.own_rejected = b.rejected
+            collector.builder.foreign_sessions = len(sessions.reported)
             for step, action, target, source in fleet.done:
                 collector.builder.add_fault(step, action, target, source)
             collector.finish()
@@ -271,6 +289,33 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
         status = 1
     result = collector.builder.build(time.perf_counter() - start)
     return result, status
+
+
+class SessionWatch:
+    """Reports sessions on the run's own router that are none of the run's processes: someone
+    logged in with a process's credentials (Zenoh's access control drops what they may not say
+    without telling anyone; this at least says that they are there)."""
+
+    def __init__(self, router, collector: Collector, own_zid: str):
+        self.router, self.collector, self.own = router, collector, own_zid
+        self.seen: dict[str, int] = {}
+        self.reported: list[str] = []
+        self.next_check = time.monotonic() + SESSION_CHECK_S
+
+    def check(self) -> None:
+        if self.router is None or time.monotonic() < self.next_check:
+            return
+        self.next_check = time.monotonic() + SESSION_CHECK_S
+        with self.collector.lock:
+            known = self.collector.zids | {self.own}
+        unknown = bus.router_sessions(self.router) - known
+        self.seen = {z: self.seen.get(z, 0) + 1 for z in unknown}
+        for zid, looks in self.seen.items():
+            if looks >= FOREIGN_AFTER and zid not in self.reported:
+                self.reported.append(zid)
+                log.warning("a session that is none of this run's processes has been on its "
+                            "router for %.0f s (zenoh id %s): someone holds this run's "
+                            "credentials", looks * SESSION_CHECK_S, zid)
 
 
 def _hold_clock(b: bus.Bus, i: int) -> None:

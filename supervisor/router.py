@@ -1,10 +1,11 @@
 """``python -m supervisor router``: a standalone Zenoh router from the package itself.
 
 For runs across hosts (README "On several hosts"): it listens on ``--listen``, admits only the
-users of its credentials folder (written at first start, or reused: routers linked to each other
-share one folder), applies the access control of :func:`uuvsim.access.acl` for any run with the
-followers of ``--scenario``, and links to the routers of ``--connect``. ``--tls CERT KEY CA``
-gives mutual TLS on ``tls/`` endpoints. It runs until Ctrl-C or SIGTERM.
+users of its credentials folder (written at first start, or reused: routers linked to each
+other share one folder, copied to each host after the router it links to has started, since
+that router writes its id there), applies the access control of :func:`uuvsim.access.acl` for
+any run with the followers of ``--scenario``, and links to the routers of ``--connect``.
+``--tls CERT KEY CA`` gives mutual TLS on ``tls/`` endpoints. It runs until Ctrl-C or SIGTERM.
 """
 
 from __future__ import annotations
@@ -49,13 +50,15 @@ def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     else:
         access.write(folder, access.users(ids))
     tls = bus.Tls(*args.tls) if args.tls else None
+    linked = access.known_routers(folder) if args.connect else []
     try:
-        session, endpoint = bus.open_router(args.listen, folder, access.acl("*", ids),
+        session, endpoint = bus.open_router(args.listen, folder, access.acl("*", ids, linked),
                                             args.connect, tls)
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     except Exception as err:  # zenoh's ZError
         p.exit(1, f"{p.prog}: error: cannot open a router on {args.listen}: {err}\n")
+    access.add_router(folder, str(session.zid()))
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -46,6 +46,8 @@ class SummaryBuilder:
         self.deadline_misses = {i: 0 for i in self.ids}
         self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
         self.rejected = 0
+        #: Sessions seen on the run's own router that were none of its processes.
+        self.foreign_sessions = 0
         #: CPU seconds used, per process ("ocean", "vehicle-1", ..., "supervisor"; a restarted
         #: vehicle: its incarnation that used the most, as each reports its own).
         self.cpu_s: dict[str, float] = {}
@@ -131,6 +133,7 @@ class SummaryBuilder:
             "followers": followers,
             "channel": dict(self.channel),
             "rejected_messages": self.rejected,
+            "foreign_sessions": self.foreign_sessions,
             "faults": sorted(self.faults, key=lambda f: f["step"]),
             "ocean": self._ocean(),
             "solve_ms": {"outer_per_trigger": _stats(self._outer_ms),
@@ -150,6 +153,11 @@ class SummaryBuilder:
                                             / (steps * len(self.ids)), 6),
                               "max": round(max(self._current_max.values()), 6)},
                 "speed_by_follower_m_s": by}
+
+
+def _foreign(summary: dict) -> str:
+    n = summary.get("foreign_sessions", 0)
+    return f", FOREIGN SESSIONS {n} (see the log)" if n else ""
 
 
 def _stats(values: list[float]) -> dict | None:
@@ -189,7 +197,8 @@ def table(summary: dict) -> str:
                        for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
     ch = summary["channel"]
     lines.append(f"channel: sent {ch['sent']}, delivered {ch['delivered']}, dropped "
-                 f"{ch['dropped']}; rejected messages {summary['rejected_messages']}; "
+                 f"{ch['dropped']}; rejected messages {summary['rejected_messages']}"
+                 f"{_foreign(summary)}; "
                  f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s "
                  f"(x{summary['realtime_factor']} real time)")
     return "\n".join(lines)

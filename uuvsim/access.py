@@ -10,7 +10,10 @@ lets each user put only on its own streams (docs/architecture.md section 5):
 - ``vehicle-<i>``: ``cmd/<i>``, ``tx/<i>``, ``telemetry/<i>``; asks ``join``;
 - ``supervisor``: ``control``; answers ``supervisor``, asks ``hold``; ``cli`` (the fault
   commands): asks ``supervisor``;
-- ``router``: a router linked to this one (another host) carries everyone's messages.
+- ``router``: a router linked to this one (another host) carries everyone's messages. A router
+  that links to another logs in to it as ``router``; the one it links to is known by its Zenoh
+  id, which every router of a credentials folder writes into :data:`ROUTERS` when it starts
+  (a user-password login only proves the side that connects).
 
 Each may publish ``health`` and hold a liveliness token only under its own role and id. Every
 user may subscribe to and receive everything of the run. A client without credentials, or with
@@ -35,6 +38,8 @@ from uuvsim import topics
 CREDENTIALS_ENV = "UUVF_CREDENTIALS"
 #: The router's dictionary file in a credentials folder.
 DICTIONARY = "users.txt"
+#: The Zenoh ids of the routers started with a credentials folder, one per line.
+ROUTERS = "routers.txt"
 SINGLE = ("ocean", "leader", "channel", "supervisor")
 CLI = "cli"
 ROUTER = "router"
@@ -83,9 +88,22 @@ def read(path: Path) -> tuple[str, str]:
         raise ValueError(f"credentials file {path}: cannot be used ({err})") from None
 
 
-def acl(run: str, ids) -> dict:
+def add_router(folder: Path, zid: str) -> None:
+    """Records a router's Zenoh id in the folder (for the routers that link to it)."""
+    path = Path(folder) / ROUTERS
+    known = known_routers(folder)
+    _private(path, "".join(f"{z}\n" for z in [*known, zid] if z))
+
+
+def known_routers(folder: Path) -> list[str]:
+    path = Path(folder) / ROUTERS
+    return path.read_text(encoding="utf-8").split() if path.is_file() else []
+
+
+def acl(run: str, ids, routers: list[str] = ()) -> dict:
     """The router's ``access_control`` config for run ``run`` ("*": any run) and followers
-    ``ids``: default deny, and the rules of the module docstring."""
+    ``ids``: default deny, and the rules of the module docstring; ``routers``: the Zenoh ids of
+    the routers this one links to."""
     base = f"{topics.PREFIX}/{run}"
     rules, subjects, policies = [], [], []
 
@@ -95,9 +113,13 @@ def acl(run: str, ids) -> dict:
                       "key_exprs": [f"{base}/{k}" for k in keys]})
         return rule
 
-    def grant(name: str, *own: str) -> None:
+    def grant(name: str, *own: str, zids: list[str] = ()) -> None:
         subjects.append({"id": name, "usernames": [name]})
         policies.append({"id": f"p-{name}", "subjects": [name], "rules": [*common, *own]})
+        if zids:
+            subjects.append({"id": f"{name}-links", "zids": list(zids)})
+            policies.append({"id": f"p-{name}-links", "subjects": [f"{name}-links"],
+                             "rules": [*common, *own]})
 
     # everyone: declare subscribers, see tokens, and receive what the router forwards
     common = [allow(["ingress"], ["declare_subscriber", "declare_liveliness_subscriber",
@@ -129,6 +151,6 @@ def acl(run: str, ids) -> dict:
     grant("supervisor", *speaks("supervisor", 0, [s.CONTROL.name]),
           answers(s.SUPERVISOR_QUERY), asks(s.HOLD_QUERY))
     grant(CLI, asks(s.SUPERVISOR_QUERY))
-    grant(ROUTER, allow(["ingress"], _ALL_MESSAGES, ["**"]))
+    grant(ROUTER, allow(["ingress"], _ALL_MESSAGES, ["**"]), zids=list(routers))
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

@@ -127,6 +127,16 @@ def open_router(listen: str = LOOPBACK_LISTEN, credentials: Path | None = None,
         raise
 
 
+def router_sessions(router: zenoh.Session) -> set[str]:
+    """The Zenoh ids of the sessions connected to ``router`` (its admin space)."""
+    peers: set[str] = set()
+    for reply in router.get(f"@/{router.zid()}/router", timeout=2.0):
+        if reply.ok is not None:
+            data = json.loads(reply.ok.payload.to_string())
+            peers |= {s["peer"] for s in data.get("sessions", []) if "peer" in s}
+    return peers
+
+
 class Bus:
     """One process's session on the run's bus, with its role and id."""
 

@@ -168,12 +168,14 @@ class ChannelReport:
 
 @dataclass(frozen=True)
 class Health:
-    """any process -> supervisor: how many received messages it has rejected so far, and the
-    CPU time (user + system, s) it has used so far."""
+    """any process -> supervisor: how many received messages it has rejected so far, the CPU
+    time (user + system, s) it has used so far, and the Zenoh id of its session (so that the
+    supervisor can tell its own processes' sessions from anyone else's)."""
 
     KIND: typing.ClassVar[str] = "health"
     rejected: int
     cpu_s: float = 0.0
+    zid: str = ""
 
 
 @dataclass(frozen=True)

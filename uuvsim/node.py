@@ -275,8 +275,8 @@ def report_health(b: bus.Bus, step: int, final: bool = False) -> None:
     """Publishes this process's rejected-message count and CPU time (every HEALTH_EVERY steps,
     and last)."""
     if final or step % HEALTH_EVERY == 0:
-        b.publish(topics.HEALTH, None, step, codec.Health(rejected=b.rejected,
-                                                          cpu_s=time.process_time()))
+        b.publish(topics.HEALTH, None, step, codec.Health(
+            rejected=b.rejected, cpu_s=time.process_time(), zid=str(b.session.zid())))
 
 
 def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:

@@ -1,0 +1,204 @@
+"""Only the run's own processes can speak on its bus (uuvsim.access), bad timestamps are
+rejected (uuvsim.node.StepWindow), and a run across two linked routers needs nothing but the
+package."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from supervisor import inprocess
+from supervisor.launcher import FOREIGN_AFTER, SESSION_CHECK_S
+from tests.conftest import pid_alive
+from tests.test_faults import _finish, _summary
+from tests.test_integration import RUN_TIMEOUT_S, SAME
+from uuvsim import access, bus, codec, scenario, topics
+
+#: How long an outsider tries to connect before giving up (ms).
+OUTSIDER_TIMEOUT_MS = 1500
+
+
+class Processes:
+    """Subprocesses of one test, always ended by their PIDs."""
+
+    def __init__(self):
+        self.popens: list[subprocess.Popen] = []
+
+    def start(self, *args: str, log: Path, env: dict | None = None) -> subprocess.Popen:
+        with open(log, "ab") as handle:
+            p = subprocess.Popen([sys.executable, "-m", *args], stdout=handle,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        self.popens.append(p)
+        return p
+
+    def router(self, tmp: Path, name: str, *args: str) -> str:
+        """Starts ``supervisor router`` on a free loopback port; returns its endpoint."""
+        log = tmp / f"{name}.log"
+        self.start("supervisor", "router", "--listen", "tcp/127.0.0.1:0", "--scenario", "smoke",
+                   *args, log=log)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            text = log.read_text() if log.exists() else ""
+            if "router on " in text:
+                return text.split("router on ", 1)[1].split(";", 1)[0]
+            time.sleep(0.1)
+        raise TimeoutError(f"router {name} did not start: {log.read_text()}")
+
+    def end(self) -> None:
+        for p in self.popens:
+            if pid_alive(p.pid):
+                p.send_signal(signal.SIGTERM)
+        for p in self.popens:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def processes():
+    ps = Processes()
+    try:
+        yield ps
+    finally:
+        ps.end()
+
+
+def _outsider(endpoint: str, login: tuple[str, str] | None) -> zenoh.Session:
+    c = bus.config("client", connect=[endpoint], login=login)
+    c.insert_json5("connect/timeout_ms", str(OUTSIDER_TIMEOUT_MS))
+    return zenoh.open(c)
+
+
+def _wait_step(out: Path, step: int, timeout_s: float = 120.0) -> int:
+    """Polls the supervisor until the run has passed ``step``, one short session per look (a
+    session held for seconds would be reported as foreign)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if (out / "processes.json").exists():
+            info = json.loads((out / "processes.json").read_text())
+            login = Path(info["credentials"]) / f"{access.CLI}.json"
+            with bus.Bus(info["endpoint"], info["run"], "supervisor", 1, login) as b:
+                reply = b.ask(topics.SUPERVISOR_QUERY, "action=status", timeout_s=2.0)
+            if reply is not None and json.loads(reply)["step"] >= step:
+                return json.loads(reply)["step"]
+        time.sleep(0.3)
+    raise TimeoutError(f"the run did not reach step {step}")
+
+
+def _state(step: int) -> bytes:
+    return codec.encode("ocean", 1, step, codec.State(eta=np.full(5, 40.0), nu=np.zeros(5)))
+
+
+def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors):
+    """The forged-state attack of issue 10, and insiders with bad clocks."""
+    path = tmp_path / "smoke-long.toml"      # long enough for the intruder to be noticed
+    path.write_text('extends = "smoke"\nname = "smoke-long"\nduration_s = 100.0\n')
+    clean = inprocess.run(scenario.load(str(path)))
+    out = tmp_path / "attacked"
+    p = supervisors.start(out, "--scenario", str(path), "--no-record")
+    now = _wait_step(out, 20)
+    info = json.loads((out / "processes.json").read_text())
+    creds, run = Path(info["credentials"]), info["run"]
+    keys = topics.Keys(run)
+    assert (creds.stat().st_mode & 0o777) == 0o700
+    assert (creds / "ocean.json").stat().st_mode & 0o777 == 0o600
+    cmdlines = " ".join(Path(f"/proc/{pid}/cmdline").read_text()
+                        for pid in info["children"].values())
+    for user in access.users([int(i) for i in clean["followers"]]):   # no secret on a
+        assert access.read(creds / f"{user}.json")[1] not in cmdlines      # command line
+    # vehicle 2's credentials: it may not speak for the ocean, nor for vehicle 1
+    intruder = _outsider(info["endpoint"], access.read(creds / "vehicle-2.json"))
+    noticed_at = time.monotonic() + (FOREIGN_AFTER + 1) * SESSION_CHECK_S
+    try:
+        for step in range(150, 171, 10):
+            intruder.put(keys.key(topics.STATE, 1), _state(step))
+            intruder.put(keys.key(topics.COMMAND, 1), codec.encode(
+                "vehicle", 1, step, codec.Command(tau=np.full(5, 300.0))))
+        # the ocean's and the channel's own credentials, with timestamps 100 steps ahead
+        bad = 0
+        for user, key, body in (("ocean", keys.key(topics.STATE, 1), _state(now + 100)),
+                                ("channel", keys.key(topics.INBOX, 1), codec.encode(
+                                    "channel", 1, now + 100, codec.Inbox(packets=())))):
+            s = _outsider(info["endpoint"], access.read(creds / f"{user}.json"))
+            try:
+                s.put(key, body, congestion_control=zenoh.CongestionControl.BLOCK)
+                bad += 1
+                time.sleep(0.3)
+            finally:
+                s.close()
+        # no credentials, or a wrong password: no session at all
+        for login in (None, ("vehicle-2", "guess")):
+            with pytest.raises(zenoh.ZError, match="Unable to connect"):
+                _outsider(info["endpoint"], login)
+        time.sleep(max(0.0, noticed_at - time.monotonic()))   # long enough to be noticed
+    finally:
+        intruder.close()
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    s = _summary(out)
+    assert s["trajectory_sha256"] == clean["trajectory_sha256"]
+    assert s["followers"] == clean["followers"]
+    assert s["rejected_messages"] == bad == 2          # the forgeries never arrived
+    assert s["foreign_sessions"] == 1                  # but the intruder was seen
+    assert "none of this run's processes" in err
+    assert "fell behind" not in (out / "vehicle-1.log").read_text()
+    assert not creds.exists()                          # the run's credentials are gone with it
+
+
+def test_router_command_and_two_linked_routers(tmp_path, processes):
+    """``supervisor router`` (no zenohd), ``up --connect``, and a fleet split across two linked
+    routers as if on two hosts: the same run as in-process."""
+    creds = tmp_path / "credentials"
+    a = processes.router(tmp_path, "router-a", "--credentials", str(creds))
+    b = processes.router(tmp_path, "router-b", "--credentials", str(creds), "--connect", a)
+    assert (creds / access.DICTIONARY).is_file() and (creds.stat().st_mode & 0o777) == 0o700
+    ref = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                          "--in-process", "--no-record", "--out", str(tmp_path / "ref")],
+                         capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    expected = json.loads((tmp_path / "ref" / "summary.json").read_text())
+
+    one = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                          "--no-record", "--connect", a, "--credentials", str(creds),
+                          "--out", str(tmp_path / "one")],
+                         capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert one.returncode == 0, one.stderr[-2000:]
+    got = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert {k: got[k] for k in SAME} == {k: expected[k] for k in SAME}
+
+    # host A: the supervisor with the ocean, leader and channel; host B: the vehicles
+    sup = subprocess.Popen([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                            "--no-record", "--connect", a, "--credentials", str(creds),
+                            "--run", "split", "--start", "ocean,leader,channel",
+                            "--out", str(tmp_path / "split")],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    processes.popens.append(sup)
+    for i in (1, 2, 3):
+        env = {**os.environ, access.CREDENTIALS_ENV: str(creds / f"vehicle-{i}.json")}
+        processes.start("vehicle", "--connect", b, "--run", "split", "--scenario", "smoke",
+                        "--id", str(i), log=tmp_path / f"vehicle-{i}.log", env=env)
+    _, err = sup.communicate(timeout=RUN_TIMEOUT_S)
+    assert sup.returncode == 0, err[-2000:]
+    got = json.loads((tmp_path / "split" / "summary.json").read_text())
+    assert {k: got[k] for k in SAME} == {k: expected[k] for k in SAME}
+
+
+def test_a_process_without_its_credentials_says_so(tmp_path, processes):
+    creds = tmp_path / "credentials"
+    a = processes.router(tmp_path, "router", "--credentials", str(creds))
+    env = {k: v for k, v in os.environ.items() if k != access.CREDENTIALS_ENV}
+    done = subprocess.run([sys.executable, "-m", "ocean", "--connect", a, "--run", "r",
+                           "--scenario", "smoke", "--credentials", str(tmp_path / "nope.json")],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert done.returncode == 2 and "nope.json: cannot be used" in done.stderr
