@@ -39,8 +39,14 @@ def run(args, scenario: Scenario, log) -> int:
         b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body),
                     steps=window)
         b.subscribe(topics.CONTROL, on_control)
-        if args.realtime:
-            b.subscribe(topics.CLOCK, lambda m, _i: mailbox.put(topics.CLOCK, None, m.step, True))
+        clock = {"step": -1}
+
+        def on_clock(m, _i) -> None:
+            with mailbox.cond:
+                clock["step"] = max(clock["step"], m.step)
+            mailbox.put(topics.CLOCK, None, m.step, True)
+
+        b.subscribe(topics.CLOCK, on_clock)
         b.watch_alive(live.on_change)
         b.declare_alive()
         start = args.start_step
@@ -58,17 +64,30 @@ def run(args, scenario: Scenario, log) -> int:
                 return (bool(stop) or all(mailbox.has(topics.TX, j, k)
                                           or not sender_expected(j, k) for j in senders)
                         or (args.realtime and mailbox.has(topics.CLOCK, None, k + 1)))
+            # Lockstep: the deadline runs from the ocean's step k (it may hold the clock).
+            if not args.realtime and not mailbox.wait(
+                    lambda k=k: clock["step"] >= k or bool(stop), node.START_TIMEOUT_S):
+                log.warning("step %d: no clock from the ocean within %.0f s", k,
+                            node.START_TIMEOUT_S)
             if not mailbox.wait(ready, timeout):
-                missing = [j for j in senders if not mailbox.has(topics.TX, j, k)]
+                missing = [j for j in senders if not mailbox.has(topics.TX, j, k)
+                           and sender_expected(j, k)]
                 log.warning("step %d: no broadcast from %s before the deadline", k, missing)
+                if not args.realtime:   # as the ocean does: no member until it joins again
+                    for j in missing:
+                        if j != LEADER_ID:
+                            members.drop(j)
             if stop:
                 log.info("stopped at step %d", k)
                 return 0
             timeout = args.deadline
             node.report_health(b, k)
             for j in senders:
-                # In lockstep only step k's broadcast is here; in real time late ones too.
-                for tx in mailbox.take_upto(topics.TX, j, k):
+                # In lockstep step k's broadcast only (a vehicle that was dropped may still
+                # send those of steps it was too late for); in real time late ones too.
+                txs = (mailbox.take_upto(topics.TX, j, k) if args.realtime
+                       else [t for t in [mailbox.take(topics.TX, j, k)] if t is not None])
+                for tx in txs:
                     if tx.packet is None:
                         continue
                     if tx.packet.sender != j or tx.packet.sent_step > k:

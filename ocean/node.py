@@ -14,10 +14,20 @@ A (re)started vehicle asks the ``join`` queryable; the ocean answers with the st
 ``control``. Before a restart the supervisor asks the ``hold`` queryable: in lockstep the ocean
 then holds the clock until that vehicle has joined (at most START_TIMEOUT_S), so that where it
 rejoins does not depend on how long its process takes to start. In real time nothing is held.
+
+Faults land on exact steps: the ocean holds the clock at every step of ``--hold-at`` (the
+supervisor's scheduled faults) and of the ``fault`` queries (faults given from the terminal),
+before publishing that step, until the supervisor says ``done`` on ``control``.
+
+Membership (lockstep): a vehicle whose process exits leaves at once (its session closes); one
+that is alive but misses the deadline is dropped, and takes part again only when it asks to
+join (a hang shorter than the deadline costs nothing: the clock waits). Every departure and
+every join is announced on ``control`` ("left" / "join", with its cause) for the summary.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 
@@ -28,8 +38,9 @@ from uuvsim import bus, codec, node, topics
 from uuvsim.scenario import Scenario
 
 ROLE = "ocean"
-#: A joining vehicle starts this many steps after the ocean's current step.
-JOIN_MARGIN = 5
+#: While it holds the clock, the ocean repeats its last clock this often (s): a vehicle whose
+#: session was reset during a hang learns from it that it fell behind.
+CLOCK_REPEAT_S = 0.5
 
 
 def run(args, scenario: Scenario, log) -> int:
@@ -37,16 +48,53 @@ def run(args, scenario: Scenario, log) -> int:
     ids = scenario.follower_ids
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
-    members = node.Membership(live, ids, args.start_step)
     stop = node.Stopper(args.supervisor_pid)
     current = {"step": args.start_step}
     window = node.StepWindow(scenario, args.start_step)
     holds: set[int] = set()  # vehicles being restarted, that the clock waits for
+    #: Steps the clock waits at for the supervisor's faults, and those it has carried out.
+    fault_steps: set[int] = set(args.hold_at)
+    done: set[int] = set()
     with node.connect(args, ROLE, 0, log) as b:
+
+        last_command: dict[int, int] = {}
+
+        def on_command(m, i) -> None:
+            last_command[i] = max(last_command.get(i, -1), m.step)
+            mailbox.put(topics.COMMAND, i, m.step, m.body.tau)
+
+        def announce_left(i: int, cause: str) -> None:
+            if last_command.get(i) == scenario.steps - 1:
+                return      # it has done its last step: the end of the run, not a departure
+            b.publish(topics.CONTROL, None, current["step"],
+                      codec.Control(action="left", target=i, value=current["step"], text=cause))
+            log.warning("vehicle %d left at step %d (%s)", i, current["step"], cause)
+
+        members = node.Membership(live, ids, args.start_step, announce_left)
+
+        def on_fault(parameters: str) -> bytes:
+            """``step=N`` or ``step=next``: hold the clock at that step for a fault."""
+            fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+            with mailbox.cond:
+                first = current["step"] + 1
+                wanted = fields.get("step", "next")
+                step = first if wanted == "next" else int(wanted)
+                if step < first:
+                    return json.dumps({"error": f"step {step} has passed (the ocean is at "
+                                                f"{current['step']})"}).encode()
+                fault_steps.add(step)
+            return json.dumps({"step": step}).encode()
+
+        def on_control(m, _i) -> None:
+            if m.role == "supervisor" and m.body.action == "done":
+                with mailbox.cond:
+                    done.add(m.body.value)
+                    mailbox.cond.notify_all()
 
         def on_hold(parameters: str) -> bytes:
             i = node.query_id(parameters, ids)
-            if args.realtime is None:
+            only_if_dropped = "if=dropped" in parameters.split("&")
+            if args.realtime is None and (not only_if_dropped or i in members.left):
                 with mailbox.cond:
                     holds.add(i)
                 log.info("holding the clock at step %d for vehicle %d", current["step"], i)
@@ -54,20 +102,23 @@ def run(args, scenario: Scenario, log) -> int:
 
         def on_join(parameters: str) -> bytes:
             i = node.query_id(parameters, ids)
-            step = current["step"] + JOIN_MARGIN
+            fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+            cause = fields.get("cause", topics.RESTARTED).replace("-", " ")
+            step = current["step"] + topics.JOIN_MARGIN
             with mailbox.cond:
                 holds.discard(i)
             members.join(i, step)
             b.publish(topics.CONTROL, None, current["step"],
-                      codec.Control(action="join", target=i, value=step, text=""))
-            log.info("vehicle %d joins at step %d", i, step)
+                      codec.Control(action="join", target=i, value=step, text=cause))
+            log.info("vehicle %d joins at step %d (%s)", i, step, cause)
             return json.dumps({"step": step}).encode()
 
-        b.subscribe(topics.COMMAND, lambda m, i: mailbox.put(topics.COMMAND, i, m.step,
-                                                              m.body.tau), steps=window)
+        b.subscribe(topics.COMMAND, on_command, steps=window)
+        b.subscribe(topics.CONTROL, on_control)
         b.watch_alive(live.on_change)
         b.queryable(topics.JOIN_QUERY, on_join)
         b.queryable(topics.HOLD_QUERY, on_hold)
+        b.queryable(topics.FAULT_QUERY, on_fault)
         b.declare_alive()
         if not live.wait_for(node.fleet(scenario), node.START_TIMEOUT_S):
             log.error("the fleet did not come up within %.0f s", node.START_TIMEOUT_S)
@@ -79,10 +130,26 @@ def run(args, scenario: Scenario, log) -> int:
             if stop:
                 log.info("stopped at step %d", k)
                 return 0
-            current["step"] = k
+            with mailbox.cond:
+                current["step"] = k
             window.advance(k)
-            if holds and not mailbox.wait(lambda: not holds or bool(stop),
-                                          node.START_TIMEOUT_S):
+
+            def hold(until, k=k) -> bool:
+                """Waits for ``until()``, repeating the last clock; False after the timeout."""
+                deadline = time.monotonic() + node.START_TIMEOUT_S
+                while not mailbox.wait(until, CLOCK_REPEAT_S):
+                    if time.monotonic() > deadline:
+                        return False
+                    if k > args.start_step:
+                        b.publish(topics.CLOCK, None, k - 1,
+                                  codec.Clock(t_s=(k - 1) * scenario.dt_s))
+                return True
+
+            if (k in fault_steps and args.realtime is None
+                    and not hold(lambda k=k: k in done or bool(stop))):
+                log.warning("step %d: the supervisor did not carry out its fault within %.0f s: "
+                            "going on", k, node.START_TIMEOUT_S)
+            if holds and not hold(lambda: not holds or bool(stop)):
                 log.warning("step %d: vehicle %s did not join within %.0f s: going on", k,
                             sorted(holds), node.START_TIMEOUT_S)
                 with mailbox.cond:
@@ -116,6 +183,9 @@ def run(args, scenario: Scenario, log) -> int:
             late = tuple(i for i in silent if members.expected(i, k))
             if late:
                 log.warning("step %d: no command from %s before the deadline", k, list(late))
+                if args.realtime is None:
+                    for i in late:
+                        members.drop(i)
             plant.step(k, commands)
             p = plant.plants
             b.publish(topics.PLANT, None, k, codec.PlantTruth(
@@ -130,10 +200,20 @@ def run(args, scenario: Scenario, log) -> int:
     return 0
 
 
+def _steps(text: str) -> list[int]:
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected steps like 75,125, got {text!r}") from None
+
+
 def main() -> None:
     p = node.parser(ROLE, "Plant server and clock of a co-simulation run.")
     p.add_argument("--realtime", type=float, metavar="SPEED",
                    help="tick on the wall clock, SPEED times faster than real time")
+    p.add_argument("--hold-at", type=_steps, default=[], metavar="STEPS",
+                   help="steps (comma-separated) to hold the clock at until the supervisor "
+                        "has carried out its faults there")
     args = p.parse_args()
     log = node.setup_logging(args.log_level, ROLE)
     scenario = node.load_scenario(args, p)

@@ -16,6 +16,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from supervisor import fleet, launcher, router, summary
@@ -39,6 +40,26 @@ def _run_id(text: str) -> str:
         return topics.check_run_id(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _sim_time(text: str) -> tuple[float, str]:
+    """``40`` / ``40s`` (seconds of simulated time) or ``200steps``: (value, unit)."""
+    t = text.strip().lower()
+    unit = "steps" if t.endswith("steps") else "s"
+    number = t.removesuffix("steps").removesuffix("s")
+    try:
+        value = float(number)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds (40, 40s) or steps (200steps), "
+                                         f"got {text!r}") from None
+    if value < 0 or (unit == "steps" and value != int(value)):
+        raise argparse.ArgumentTypeError(f"must be a non-negative time, got {text!r}")
+    return value, unit
+
+
+def _steps(t: tuple[float, str], dt: float) -> int:
+    value, unit = t
+    return int(value) if unit == "steps" else int(round(value / dt))
 
 
 def _names(text: str) -> list[str]:
@@ -88,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--speed", type=_positive(float), default=1.0,
                     help="with --realtime: this many times faster than real time (default 1)")
     up.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
+    up.add_argument("--faults-from", type=Path, metavar="SUMMARY",
+                    help="replace the scenario's [[faults]] by those a run carried out (its "
+                         "summary.json): a terminal session replayed")
     up.add_argument("--log-level", default="INFO")
     for action, text in (("kill", "SIGKILL a vehicle"),
                          ("restart", "restart a vehicle (killing it first if it runs)"),
@@ -96,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
         f = sub.add_parser(action, help=text)
         f.add_argument("target", type=int, help="vehicle id")
         f.add_argument("--run", help="run id (default: the only run going)")
+        f.add_argument("--at", type=_sim_time, metavar="T",
+                       help="when, in simulated time: seconds (40, 40s) or steps (200steps); "
+                            "default: the next step")
+        if action == "stop":
+            f.add_argument("--for", dest="for_", type=_sim_time, metavar="T",
+                           help="continue it this much simulated time later (s or steps)")
     st = sub.add_parser("status", help="the processes of a running fleet")
     st.add_argument("--run", help="run id (default: the only run going)")
     router.add_parser(sub)
@@ -111,6 +141,8 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         path = scenario.resolve(args.scenario)
         sc = scenario.with_overrides(scenario.load(str(path)), args.seed, args.duration,
                                      args.solver)
+        if args.faults_from is not None:
+            sc = scenario.with_faults(sc, _faults_of(args.faults_from), str(args.faults_from))
     except scenario.ScenarioError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     if (args.credentials or args.tls) and not args.connect:
@@ -158,6 +190,22 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     return status
 
 
+def _faults_of(path: Path) -> list:
+    """The ``faults`` a run's summary.json lists (scenario.ScenarioError if unreadable)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        faults = data["faults"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise scenario.ScenarioError(f"--faults-from {path}: not a run summary ({err})") from None
+    if not isinstance(faults, list):
+        raise scenario.ScenarioError(f"--faults-from {path}: faults: expected a list")
+    return faults
+
+
+#: How long a fault command waits for a fault due now to be carried out (s).
+FAULT_WAIT_S = 30.0
+
+
 def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     runs = fleet.running()
     if args.run is not None:
@@ -169,16 +217,25 @@ def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         names = ", ".join(r["run"] for r in runs)
         p.exit(2, f"{p.prog}: error: several runs are going ({names}): choose one with --run\n")
     run = runs[0]
-    params = "action=status" if args.command == "status" else \
-        f"action={args.command}&target={args.target}"
     login = (Path(run["credentials"]) / f"{access.CLI}.json"
              if run.get("credentials") else None)
     with bus.Bus(run["endpoint"], run["run"], "supervisor", 1, login) as b:
-        reply = b.ask(topics.SUPERVISOR_QUERY, params, timeout_s=10.0)
-    if reply is None:
+        status = _ask(b, "action=status")
+        if status is None or args.command == "status":
+            answer = status
+        else:
+            dt = status["dt_s"]
+            params = f"action={args.command}&target={args.target}"
+            if args.at is not None:
+                params += f"&at={_steps(args.at, dt)}"
+            if getattr(args, "for_", None) is not None:
+                params += f"&for={max(1, _steps(args.for_, dt))}"
+            answer = _ask(b, params)
+            if answer is not None and "step" in answer and args.at is None:
+                answer = _wait_done(b, args.command, args.target, answer)
+    if answer is None:
         print(f"error: the supervisor of run {run['run']} did not answer", file=sys.stderr)
         return 1
-    answer = json.loads(reply)
     if "error" in answer:
         print(f"error: {answer['error']}", file=sys.stderr)
         return 1
@@ -190,6 +247,23 @@ def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     else:
         print(answer["ok"])
     return 0
+
+
+def _ask(b: bus.Bus, params: str) -> dict | None:
+    reply = b.ask(topics.SUPERVISOR_QUERY, params, timeout_s=10.0)
+    return None if reply is None else json.loads(reply)
+
+
+def _wait_done(b: bus.Bus, action: str, target: int, scheduled: dict) -> dict:
+    """Waits until a fault due now has been carried out; its result, or the schedule."""
+    deadline = time.monotonic() + FAULT_WAIT_S
+    while time.monotonic() < deadline:
+        status = _ask(b, "action=status")
+        for f in (status or {}).get("faults", []):
+            if (f["step"], f["action"], f["target"]) == (scheduled["step"], action, target):
+                return {"ok": f"{f['result']} at step {f['step']}"}
+        time.sleep(0.1)
+    return scheduled
 
 
 def main(argv=None) -> None:

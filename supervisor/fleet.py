@@ -5,8 +5,11 @@ open), each in its own session so that a Ctrl-C in the terminal reaches the supe
 each told the supervisor's PID so that it ends itself if the supervisor dies (uuvsim.node).
 Faults act on vehicles by PID: ``kill`` (SIGKILL), ``restart`` (kill if running, start again
 with ``--join``), ``stop`` (SIGSTOP: a hung vehicle) and ``cont`` (SIGCONT). The same actions
-come from the command line (``python -m supervisor kill 3``, through the queryable of
-:meth:`Fleet.answer`) or from the scenario's ``[[faults]]``.
+come from the command line (``python -m supervisor kill 3 [--at S]``, through the queryable of
+:meth:`Fleet.answer`) or from the scenario's ``[[faults]]``. Every fault lands on an exact step:
+it is scheduled (:meth:`Fleet.schedule`), the ocean holds the clock at that step (``--hold-at``
+for the scenario's, the ``fault`` query for the terminal's, "next" for "now"), and the launcher
+carries it out when the run reaches that step, then tells the ocean it is done.
 
 Runs announce themselves in a registry folder (``registry_dir()``, private to the user), so that
 the fault commands find the running supervisor by run id, or the only one running, and its
@@ -79,11 +82,17 @@ class Fleet:
         self.retired: list[Child] = []
         self.lock = threading.RLock()
         self.progress_step = 0
-        #: Every fault carried out: (step, action, target, source).
-        self.done: list[tuple[int, str, int, str]] = []
-        #: Called with a vehicle id before it is restarted (the launcher asks the ocean to hold
-        #: the clock until it has joined); None: nothing to tell.
-        self.before_restart: Callable[[int], None] | None = None
+        #: Faults to carry out, sorted: (step, order, action, target, source).
+        self.scheduled: list[tuple[int, int, str, int, str]] = []
+        #: Every fault carried out: (step, action, target, source, what happened).
+        self.done: list[tuple[int, str, int, str, str]] = []
+        #: Called with a vehicle id before it is restarted or continued, and whether only if
+        #: the ocean has dropped it (the launcher asks the ocean to hold the clock until it has
+        #: joined); None: nothing to tell.
+        self.before_restart: Callable[[int, bool], None] | None = None
+        #: Asks the ocean to hold the clock for a fault at a step ("next": the next one) and
+        #: returns that step; raises ValueError when the step has passed.
+        self.hold_for_fault: Callable[[str], int] | None = None
 
     # --- starting ----------------------------------------------------------------------------
 
@@ -100,6 +109,9 @@ class Fleet:
             cmd.append("--join")
         if self.realtime is not None and role == "ocean":
             cmd += ["--realtime", repr(self.realtime)]
+        steps = sorted({f[0] for f in self.scheduled})
+        if role == "ocean" and steps and self.realtime is None:
+            cmd += ["--hold-at", ",".join(map(str, steps))]
         if self.realtime is not None and role in ("vehicle", "channel"):
             cmd.append("--realtime")
         if self.tls is not None:
@@ -179,7 +191,7 @@ class Fleet:
             if c.popen.poll() is None:
                 self.kill(i)
             if self.before_restart is not None:
-                self.before_restart(i)
+                self.before_restart(i, False)
             new = self.spawn("vehicle", i, join=True)
         log.warning("fault: restarted vehicle %d (pid %d)", i, new.popen.pid)
         return f"restarted vehicle {i} (pid {new.popen.pid})"
@@ -198,36 +210,80 @@ class Fleet:
         return self._signal(i, signal.SIGSTOP, "stopped")
 
     def cont(self, i: int) -> str:
+        with self.lock:
+            c = self._vehicle(i)
+            if c.stopped and c.popen.poll() is None and self.before_restart is not None:
+                self.before_restart(i, True)   # if it was dropped, it joins again: hold for it
         return self._signal(i, signal.SIGCONT, "continued")
 
     def status(self) -> dict:
         with self.lock:
             return {"run": self.run_id, "scenario": self.scenario.name,
                     "step": self.progress_step, "steps": self.scenario.steps,
+                    "dt_s": self.scenario.dt_s,
                     "processes": {c.name: {"pid": c.popen.pid, "state": c.state()}
                                   for c in self.children.values()},
-                    "faults": [{"step": s, "action": a, "target": t, "source": src}
-                               for s, a, t, src in self.done]}
+                    "faults": [{"step": s, "action": a, "target": t, "source": src,
+                                "result": text} for s, a, t, src, text in self.done]}
 
-    def act(self, action: str, target: int, source: str = "command") -> str:
+    ACTIONS = ("kill", "restart", "stop", "cont")
+
+    def _check(self, action: str, target: int) -> None:
+        if action not in self.ACTIONS:
+            raise ValueError(f"unknown action {action!r} (one of {', '.join(self.ACTIONS)})")
+        if target not in self.scenario.follower_ids:
+            raise ValueError(f"no vehicle {target} in this run (followers: "
+                             f"{list(self.scenario.follower_ids)})")
+
+    def schedule(self, step: int, action: str, target: int, source: str) -> None:
+        """Adds a fault to carry out when the run reaches ``step``."""
+        self._check(action, target)
+        with self.lock:
+            self.scheduled.append((step, len(self.scheduled), action, target, source))
+            self.scheduled.sort()
+
+    def due(self, step: int) -> list[tuple[int, int, str, int, str]]:
+        """Takes the scheduled faults of steps up to ``step``, in order."""
+        with self.lock:
+            out = [f for f in self.scheduled if f[0] <= step]
+            self.scheduled = [f for f in self.scheduled if f[0] > step]
+        return out
+
+    def act(self, action: str, target: int, source: str, step: int) -> str:
+        """Carries out a fault now (the ocean holds the clock at ``step``)."""
         handlers = {"kill": self.kill, "restart": self.restart, "stop": self.stop,
                     "cont": self.cont}
-        if action not in handlers:
-            raise ValueError(f"unknown action {action!r} (one of {', '.join(handlers)})")
-        text = handlers[action](target)
+        try:
+            text = handlers[action](target)
+        except ValueError as err:       # e.g. a vehicle another host runs
+            text = f"not done: {err}"
         with self.lock:
-            self.done.append((self.progress_step, action, target, source))
+            self.done.append((step, action, target, source, text))
         return text
 
     def answer(self, parameters: str) -> bytes:
-        """The supervisor's queryable: ``action=kill&target=3``, ``action=status``."""
+        """The supervisor's queryable: ``action=status``, or ``action=kill&target=3`` with
+        ``at=<step>|next`` (default next) and, for a stop, ``for=<steps>`` (then a cont)."""
         fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
         try:
             action = fields.get("action", "")
             if action == "status":
                 return json.dumps(self.status()).encode()
             target = int(fields.get("target", ""))
-            return json.dumps({"ok": self.act(action, target)}).encode()
+            duration = int(fields.get("for", "0"))
+            self._check(action, target)
+            if duration and action != "stop":
+                raise ValueError("--for is for stop only")
+            if self.hold_for_fault is None:
+                raise ValueError("this run takes no faults from the terminal")
+            step = self.hold_for_fault(fields.get("at", "next"))
+            self.schedule(step, action, target, "command")
+            if duration > 0:
+                self.schedule(step + duration, "cont", target, "command")
+                self.hold_for_fault(str(step + duration))
+            t = step * self.scenario.dt_s
+            return json.dumps({"ok": f"{action} vehicle {target} at step {step} (t = {t:g} s)",
+                               "step": step}).encode()
         except (ValueError, KeyError) as err:
             return json.dumps({"error": str(err)}).encode()
 

@@ -4,14 +4,16 @@ process, no Zenoh.
 It steps exactly as the lockstep co-simulation does. At step k: the ocean measures every plant;
 the channel delivers the packets due at k; the leader broadcasts its reference; every running
 vehicle runs its controller on (state, inbox) and hands its command to the ocean and its packet
-to the channel; the ocean integrates to k + 1. Scheduled faults act at their exact step.
+to the channel; the ocean integrates to k + 1. Scheduled faults act at their exact step, with
+the processes' semantics: a (re)started or continued vehicle takes part from JOIN_MARGIN steps
+later, a stopped one is a hang past the deadline (one deadline miss, then no member).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,6 +21,7 @@ from channel.core import AcousticChannel
 from leader.path import ReferencePath, leader_packet
 from ocean.plant import FleetPlant
 from supervisor.summary import SummaryBuilder
+from uuvsim import topics
 from uuvsim.scenario import Fault, Scenario
 from vehicle.controller import DrmpcController, StepOutput
 
@@ -46,7 +49,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     channel = AcousticChannel(scenario)
     path = ReferencePath(scenario.leader)
     controllers = {i: DrmpcController(scenario, i) for i in scenario.follower_ids}
-    running = set(scenario.follower_ids)
+    fleet = _Fleet(set(scenario.follower_ids))
     faults = _faults_by_step(scenario)
     summary = SummaryBuilder(scenario, "in-process")
     c = scenario.controller
@@ -54,7 +57,9 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
         if stop is not None and stop():
             break
         for fault in faults.get(k, ()):
-            _apply(fault, controllers, running, summary, scenario)
+            _apply(fault, controllers, fleet, summary, scenario)
+        fleet.join_due(k)
+        running = fleet.running
         inbox, deliveries, _ = channel.deliver(k)
         eta0, _ = path.sample(k * scenario.dt_s)
         channel.submit(k, leader_packet(path, k, c.horizon, scenario.dt_s))
@@ -70,7 +75,9 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
         measured = {i: plant.measurement(i) for i in scenario.follower_ids}
         currents = {i: np.array(plant.current_at(i, k * scenario.dt_s))
                     for i in scenario.follower_ids}
-        errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0, currents)
+        silent = tuple(i for i in scenario.follower_ids if i not in running)
+        errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0, currents,
+                                  silent)
         plant.step(k, commands)
         if on_step is not None:
             for i, p in plant.plants.items():
@@ -90,21 +97,50 @@ def _faults_by_step(scenario: Scenario) -> dict[int, list[Fault]]:
     return out
 
 
-def _apply(fault: Fault, controllers: dict, running: set, summary: SummaryBuilder,
+@dataclass
+class _Fleet:
+    """Who takes part: the running vehicles, those stopped (hung), and when the others join."""
+
+    running: set[int]
+    stopped: set[int] = field(default_factory=set)
+    #: Vehicle -> the step it takes part from.
+    joins: dict[int, int] = field(default_factory=dict)
+
+    def join_due(self, k: int) -> None:
+        for i in [i for i, step in self.joins.items() if step <= k]:
+            del self.joins[i]
+            self.running.add(i)
+
+
+def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuilder,
            scenario: Scenario) -> None:
-    """A vehicle fault, as the processes would see it, but at an exact step.
+    """A vehicle fault at its exact step, as the processes carry it out.
 
     kill: the vehicle is gone (its plant drifts under the silent-thrust policy); restart: a
-    fresh controller joins from the true state; stop: silent, controller frozen; cont: it
-    joins again from the true state (a stopped process falls behind and re-joins).
+    fresh controller joins JOIN_MARGIN steps later from the true state; stop: a hang past the
+    deadline (silent, controller frozen); cont: it falls behind and joins again JOIN_MARGIN
+    steps later, from the true state.
     """
-    i = fault.target
-    summary.add_fault(fault.step(scenario.dt_s), fault.action, i, "scenario")
-    if fault.action in ("kill", "stop"):
-        running.discard(i)
-    elif fault.action == "restart":
-        controllers[i] = DrmpcController(scenario, i)
-        running.add(i)
-    elif fault.action == "cont":
+    i, k = fault.target, fault.step(scenario.dt_s)
+    summary.add_fault(k, fault.action, i, "scenario")
+    member = i in fleet.running or i in fleet.joins
+    if fault.action in ("kill", "restart"):
+        if member:
+            summary.add_membership(k, "left", i, topics.KILLED)
+        fleet.running.discard(i)
+        fleet.stopped.discard(i)
+        fleet.joins.pop(i, None)
+        if fault.action == "restart":
+            controllers[i] = DrmpcController(scenario, i)
+            fleet.joins[i] = k + topics.JOIN_MARGIN
+            summary.add_membership(k + topics.JOIN_MARGIN, "joined", i, topics.RESTARTED)
+    elif fault.action == "stop" and i in fleet.running:
+        fleet.running.discard(i)
+        fleet.stopped.add(i)
+        summary.deadline_misses[i] += 1
+        summary.add_membership(k, "left", i, topics.HUNG)
+    elif fault.action == "cont" and i in fleet.stopped:
+        fleet.stopped.discard(i)
         controllers[i].started = False
-        running.add(i)
+        fleet.joins[i] = k + topics.JOIN_MARGIN
+        summary.add_membership(k + topics.JOIN_MARGIN, "joined", i, topics.FELL_BEHIND)

@@ -11,6 +11,7 @@ when the supervisor is interrupted; their logs are ``<role>.log`` in the run fol
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -25,7 +26,7 @@ from supervisor import inprocess
 from supervisor import summary as summary_mod
 from supervisor.fleet import Fleet, credentials_dir, register
 from supervisor.recording import Recorder
-from uuvsim import access, bus, codec, topics
+from uuvsim import access, bus, codec, node, topics
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
@@ -55,6 +56,13 @@ class Collector:
     cpu_by: dict[str, float] = field(default_factory=dict)
     #: Zenoh ids of the run's own sessions (every incarnation's, from health reports).
     zids: set[str] = field(default_factory=set)
+    #: Telemetry waiting for its step's plant message, and the silent set of drained steps: a
+    #: step's telemetry counts only if the ocean applied that vehicle's command (a vehicle
+    #: dropped for a hang may still publish the steps it was too late for).
+    pending: dict[int, list] = field(default_factory=dict)
+    silent_at: dict[int, frozenset] = field(default_factory=dict)
+    #: Departures and joins announced by the ocean: (step, event, vehicle, cause).
+    membership: list[tuple[int, str, int, str]] = field(default_factory=list)
     own_rejected: int = 0
 
     def __post_init__(self):
@@ -66,13 +74,26 @@ class Collector:
                 self.plants[m.step] = m.body
 
     def on_telemetry(self, m: codec.Message, i: int) -> None:
-        t = m.body
         with self.lock:
-            if i in self.builder.broadcasts:
-                self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms))
-            if self.recorder is not None:
-                self.recorder.add_telemetry(m.step, i, t.triggered, t.interval, t.nu_ref,
-                                            t.disturbance)
+            if m.step in self.silent_at:
+                self._telemetry(m.step, i, m.body)
+            elif m.step >= self.next_step:
+                self.pending.setdefault(m.step, []).append((i, m.body))
+
+    def _telemetry(self, k: int, i: int, t) -> None:
+        if i in self.silent_at[k] or i not in self.builder.broadcasts:
+            return
+        self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms))
+        if self.recorder is not None:
+            self.recorder.add_telemetry(k, i, t.triggered, t.interval, t.nu_ref, t.disturbance)
+
+    def on_control(self, m: codec.Message, _i) -> None:
+        c = m.body
+        if m.role != "ocean" or c.action not in ("left", "join"):
+            return
+        with self.lock:
+            self.membership.append((c.value, "left" if c.action == "left" else "joined",
+                                    c.target, c.text))
 
     def on_channel(self, m: codec.Message, _i) -> None:
         r = m.body
@@ -102,7 +123,11 @@ class Collector:
                 eta0, _ = self.path.sample(k * self.scenario.dt_s)
                 etas = {i: p.eta[n] for n, i in enumerate(p.ids)}
                 currents = {i: p.current[n] for n, i in enumerate(p.ids)}
-                errors = self.builder.add_step(k, etas, eta0, currents)
+                errors = self.builder.add_step(k, etas, eta0, currents, p.silent)
+                self.silent_at[k] = frozenset(p.silent)
+                self.silent_at.pop(k - 2000, None)
+                for i, t in self.pending.pop(k, []):
+                    self._telemetry(k, i, t)
                 for i in p.late:
                     self.builder.deadline_misses[i] += 1
                 if self.recorder is not None:
@@ -111,8 +136,14 @@ class Collector:
                     self.recorder.add_plant(k, eta0, truth, errors)
                 self.next_step += 1
 
-    def finish(self) -> None:
+    def finish(self, killed: set[tuple[int, int]] = frozenset()) -> None:
+        """The last plant messages, and the membership events; ``killed``: (step, vehicle) of
+        the kills the supervisor did (an exit then is a kill)."""
         self.drain()
+        for step, event, i, cause in self.membership:
+            if cause == topics.EXITED and (step, i) in killed:
+                cause = topics.KILLED
+            self.builder.add_membership(step, event, i, cause)
         self.builder.channel = {"sent": self.channel_sent, "delivered": self.delivered,
                                 "dropped": self.channel_dropped}
         self.builder.rejected = sum(self.rejected_by.values()) + self.own_rejected
@@ -169,11 +200,14 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
                                  rec.in_flight)
         progress.show(rec.k + 1, broadcasts, rec.in_flight)
 
+    result = None
     try:
         result = inprocess.run(scenario, on_step, stop=stop.is_set)
     finally:
         progress.done()
         if recorder is not None:
+            if result is not None:
+                recorder.add_events(result)
             recorder.close()
     return result
 
@@ -198,7 +232,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
         own_credentials = credentials = access.write(credentials_dir(run_id),
                                                      access.users(scenario.follower_ids))
         router, endpoint = bus.open_router(credentials=credentials,
-                                           acl=access.acl(run_id, scenario.follower_ids))
+                                           acl=access.acl(run_id, scenario.follower_ids),
+                                           lease_ms=node.lease_for(deadline_s))
     else:
         endpoint = connect
     status = 0
@@ -210,9 +245,10 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s, realtime,
                   credentials, tls)
     login = None if credentials is None else credentials / "supervisor.json"
-    scheduled = sorted((f.step(scenario.dt_s), n, f) for n, f in enumerate(scenario.faults)
-                       if f.action != "outage")
-    registration = None
+    for f in scenario.faults:
+        if f.action != "outage":   # outages are the channel's (channel.core)
+            fleet.schedule(f.step(scenario.dt_s), f.action, f.target, "scenario")
+    registration = result = None
     reported: set[int] = set()
     try:
         with bus.Bus(endpoint, run_id, "supervisor", 0, login,
@@ -221,8 +257,10 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             b.subscribe(topics.TELEMETRY, collector.on_telemetry)
             b.subscribe(topics.CHANNEL, collector.on_channel)
             b.subscribe(topics.HEALTH, collector.on_health)
+            b.subscribe(topics.CONTROL, collector.on_control)
             b.queryable(topics.SUPERVISOR_QUERY, fleet.answer)
-            fleet.before_restart = lambda i: _hold_clock(b, i)
+            fleet.before_restart = lambda i, if_dropped: _hold_clock(b, i, if_dropped)
+            fleet.hold_for_fault = lambda at: _hold_for_fault(b, at)
             b.declare_alive()
             fleet.start_all(only)
             registration = register(run_id, endpoint, out_dir, credentials)
@@ -235,11 +273,15 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 fleet.progress_step = collector.next_step
                 progress.show(collector.next_step, collector.builder.broadcasts,
                               collector.in_flight)
-                while scheduled and scheduled[0][0] <= collector.next_step:
-                    _, _, fault = scheduled.pop(0)
-                    log.warning("scheduled fault at t = %.1f s: %s %d", fault.at_s,
-                                fault.action, fault.target)
-                    fleet.act(fault.action, fault.target, "scenario")
+                acted = set()
+                for step, _, action, target, source in fleet.due(collector.next_step):
+                    log.warning("fault at step %d (t = %.1f s, %s): %s vehicle %d", step,
+                                step * scenario.dt_s, source, action, target)
+                    fleet.act(action, target, source, step)
+                    acted.add(step)
+                for step in sorted(acted):   # the ocean holds the clock there until now
+                    b.publish(topics.CONTROL, None, step,
+                              codec.Control(action="done", target=0, value=step, text=""))
                 failed = [c for c in fleet.unexpected_exits() if c.popen.pid not in reported]
                 for c in failed:
                     reported.add(c.popen.pid)
@@ -270,13 +312,17 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             fleet.end()
             collector.own_rejected = b.rejected
             collector.builder.foreign_sessions = len(sessions.reported)
-            for step, action, target, source in fleet.done:
+            for step, action, target, source, _ in fleet.done:
                 collector.builder.add_fault(step, action, target, source)
-            collector.finish()
+            collector.finish({(step, target) for step, action, target, _, _ in fleet.done
+                              if action in ("kill", "restart")})
+            result = collector.builder.build(time.perf_counter() - start)
     finally:
         fleet.end()
         progress.done()
         if recorder is not None:
+            if result is not None:
+                recorder.add_events(result)
             recorder.close()
         if router is not None:
             router.close()
@@ -287,7 +333,6 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     if status == 0 and collector.next_step < scenario.steps:
         log.error("the run ended at step %d of %d", collector.next_step, scenario.steps)
         status = 1
-    result = collector.builder.build(time.perf_counter() - start)
     return result, status
 
 
@@ -318,10 +363,24 @@ class SessionWatch:
                             "credentials", looks * SESSION_CHECK_S, zid)
 
 
-def _hold_clock(b: bus.Bus, i: int) -> None:
-    """Asks the ocean to hold the clock until vehicle i has (re)joined (topics.HOLD_QUERY)."""
-    if b.ask(topics.HOLD_QUERY, f"id={i}", timeout_s=2.0) is None:
+def _hold_clock(b: bus.Bus, i: int, if_dropped: bool) -> None:
+    """Asks the ocean to hold the clock until vehicle i has (re)joined (topics.HOLD_QUERY);
+    ``if_dropped``: only if the ocean has dropped it (a continued vehicle that was not)."""
+    query = f"id={i}" + ("&if=dropped" if if_dropped else "")
+    if b.ask(topics.HOLD_QUERY, query, timeout_s=2.0) is None:
         log.warning("the ocean did not answer the hold request for vehicle %d", i)
+
+
+def _hold_for_fault(b: bus.Bus, at: str) -> int:
+    """Asks the ocean to hold the clock at step ``at`` ("next": its next step) for a fault;
+    returns the step, or raises ValueError with the ocean's reason."""
+    reply = b.ask(topics.FAULT_QUERY, f"step={at}", timeout_s=5.0)
+    if reply is None:
+        raise ValueError("the ocean did not answer (is the run still going?)")
+    answer = json.loads(reply)
+    if "error" in answer:
+        raise ValueError(answer["error"])
+    return int(answer["step"])
 
 
 def default_out_dir(scenario: Scenario) -> Path:

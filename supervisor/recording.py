@@ -13,6 +13,8 @@ Entities (NED world frame, logged as Forward-Right-Down so the viewer shows dept
   ``disturbance/true`` (what the nominal model misses);
 - ``plots/channel/delay`` (mean delay of the packets delivered, steps), ``plots/channel/dropped``
   and ``plots/channel/in_flight``;
+- ``events``: a text log of every fault carried out and every departure and join of a
+  follower (its cause), at its step;
 - with an ocean current: ``world/uuv<i>/current``, a white arrow of the current at the vehicle
   (CURRENT_ARROW_S seconds of drift long); ``world/current``, the field on a coarse grid over the
   route at the fleet's mean depth, every SLICE_EVERY_S (one scale for the whole run: the
@@ -89,6 +91,7 @@ def blueprint(ids: tuple[int, ...], currents: bool = False) -> rrb.Blueprint:
                     rrb.TimeSeriesView(origin="plots/error", name="Formation error (m)"),
                     rrb.TimeSeriesView(origin="plots/interval", name="Interval H* (steps)"),
                     rrb.TimeSeriesView(origin="plots/channel", name="Channel"),
+                    rrb.TextLogView(origin="events", name="Events"),
                     *([rrb.TimeSeriesView(origin="plots/current", name="Current speed (m/s)")]
                       if currents else []),
                     name="Fleet"),
@@ -191,6 +194,27 @@ class Recorder:
             self._add(f"plots/uuv{i}/disturbance/true", "scalars", k, tau_d)
             self._trail[i].append(np.asarray(eta[POSITION], dtype=float))
         self._tick()
+
+    def add_events(self, summary: dict) -> None:
+        """Every fault and membership event of a finished run's summary, as a text log."""
+        dt = self.scenario.dt_s
+        def what(f: dict) -> str:
+            if f.get("link"):
+                return f"link {f['link']}"
+            return f"{'node' if f['action'] == 'outage' else 'vehicle'} {f['target']}"
+
+        rows = [(f["step"], f"fault: {f['action']} {what(f)}"
+                            + (f" for {f['duration_s']:g} s" if f.get("duration_s") else "")
+                            + f" ({f['source']})", "WARN")
+                for f in summary.get("faults", [])]
+        for i, f in summary["followers"].items():
+            rows += [(e["step"], f"UUV{i} {e['event']}: {e['cause']}",
+                      "WARN" if e["event"] == "left" else "INFO")
+                     for e in f.get("membership", [])]
+        for step, text, level in sorted(rows):
+            self.rec.set_time("step", sequence=step)
+            self.rec.set_time("sim_time", duration=step * dt)
+            self.rec.log("events", rr.TextLog(text, level=level))
 
     def _slice(self, k: int, depth: float) -> None:
         """The field on the grid at ``depth`` (m), logged at once (one row of many arrows)."""

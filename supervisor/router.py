@@ -15,7 +15,7 @@ import signal
 import threading
 from pathlib import Path
 
-from uuvsim import access, bus, scenario
+from uuvsim import access, bus, node, scenario
 
 
 def add_parser(sub) -> None:
@@ -31,6 +31,9 @@ def add_parser(sub) -> None:
                    help="whose followers may log in (default sim2: ids 1-6)")
     r.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
                    help="mutual TLS: this router's certificate and key, and the CA")
+    r.add_argument("--deadline", type=float, default=node.DEFAULT_DEADLINE_S,
+                   help="the deadline of the runs it serves (s): a client that does not answer "
+                        "for twice as long loses its session (default 5)")
 
 
 def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
@@ -53,7 +56,7 @@ def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     linked = access.known_routers(folder) if args.connect else []
     try:
         session, endpoint = bus.open_router(args.listen, folder, access.acl("*", ids, linked),
-                                            args.connect, tls)
+                                            args.connect, tls, node.lease_for(args.deadline))
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     except Exception as err:  # zenoh's ZError

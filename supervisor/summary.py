@@ -44,6 +44,10 @@ class SummaryBuilder:
         self.fallbacks = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
         self.deadline_misses = {i: 0 for i in self.ids}
+        #: Steps with no command of the follower applied (dead, hung, late, not yet joined).
+        self.silent_steps = {i: 0 for i in self.ids}
+        #: Per follower: every departure and join, {"step", "t_s", "event", "cause"}.
+        self.membership: dict[int, list[dict]] = {i: [] for i in self.ids}
         self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
         self.rejected = 0
         #: Sessions seen on the run's own router that were none of its processes.
@@ -53,20 +57,23 @@ class SummaryBuilder:
         self.cpu_s: dict[str, float] = {}
         self._outer_ms: list[float] = []
         self._inner_ms: list[float] = []
-        #: What was done to the fleet: scheduled faults, outages and fault commands.
+        #: What was done to the fleet (scheduled faults, outages and fault commands), each in
+        #: the scenario's own ``[[faults]]`` form plus its step and source, so that
+        #: ``supervisor up --faults-from summary.json`` replays a session.
         self.faults: list[dict] = [
-            {"step": f.step(scenario.dt_s), "t_s": f.at_s, "action": f.action,
-             "link": list(f.link), "node": None, "until_s": f.at_s + f.duration_s,
-             "source": "scenario"} if f.link else
-            {"step": f.step(scenario.dt_s), "t_s": f.at_s, "action": f.action, "link": None,
-             "node": f.target, "until_s": f.at_s + f.duration_s, "source": "scenario"}
+            {"at_s": f.at_s, "action": f.action,
+             **({"link": list(f.link)} if f.link else {"target": f.target}),
+             "duration_s": f.duration_s, "step": f.step(scenario.dt_s), "source": "scenario"}
             for f in scenario.faults if f.action == "outage"]
 
     def add_step(self, k: int, etas: dict[int, np.ndarray], eta0: np.ndarray,
-                 currents: dict[int, np.ndarray] | None = None) -> dict[int, float]:
-        """Adds the true poses (and the NED current each vehicle felt, m/s) at step k; returns
-        each follower's formation error (m)."""
+                 currents: dict[int, np.ndarray] | None = None,
+                 silent=()) -> dict[int, float]:
+        """Adds the true poses (and the NED current each vehicle felt, m/s, and the followers
+        whose command was not applied) at step k; returns each follower's formation error (m)."""
         errors = {}
+        for i in silent:
+            self.silent_steps[i] += 1
         for i, v in (currents or {}).items():
             speed = float(np.linalg.norm(v))
             self._current_sum[i] += speed
@@ -91,10 +98,17 @@ class SummaryBuilder:
 
     def add_fault(self, step: int, action: str, target: int, source: str) -> None:
         """Records a vehicle fault (kill, restart, stop, cont) as it was carried out."""
-        self.faults.append({"step": step, "t_s": round(step * self.scenario.dt_s, 6),
-                            "action": action, "target": target, "source": source})
+        self.faults.append({"at_s": round(step * self.scenario.dt_s, 9), "action": action,
+                            "target": target, "step": step, "source": source})
         if action == "restart":
             self.restarts[target] += 1
+
+    def add_membership(self, step: int, event: str, target: int, cause: str) -> None:
+        """Follower ``target`` left or joined the run at ``step`` (topics: EXITED, ...)."""
+        if target in self.membership:
+            self.membership[target].append({"step": step,
+                                            "t_s": round(step * self.scenario.dt_s, 9),
+                                            "event": event, "cause": cause})
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool,
                       solve_ms: tuple[float, float] | None = None) -> None:
@@ -120,6 +134,9 @@ class SummaryBuilder:
                 "solver_fallbacks": self.fallbacks[i],
                 "restarts": self.restarts[i],
                 "deadline_misses": self.deadline_misses[i],
+                "silent_steps": self.silent_steps[i],
+                "membership": sorted(self.membership[i], key=lambda e: (e["step"],
+                                                                         e["event"] != "left")),
             }
         return {
             "schema": SCHEMA,
@@ -192,6 +209,7 @@ def table(summary: dict) -> str:
     rows.append(("settled (< 0.1 m) at", *[fmt(f[i]["settle_time_s"], ".1f") + " s"
                                            for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
+    rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)
                        for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]

@@ -16,7 +16,6 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
-from ocean import node as ocean_node
 from supervisor import inprocess
 from tests.conftest import pid_alive
 from uuvsim import access, bus, codec, scenario, topics
@@ -137,25 +136,27 @@ def _recorded(reader: RrdReader, entity: str) -> dict[int, float]:
     return out
 
 
-def test_stop_is_caught_by_the_deadline_and_cont_rejoins(tmp_path, supervisors):
+def test_stop_for_a_while_from_the_terminal(tmp_path, supervisors):
+    """``stop 2 --for 10``: hung for 10 s of simulated time, caught by the deadline, then it
+    joins again and converges; where it all happens does not depend on the machine's speed."""
     out = tmp_path / "stop"
-    p = supervisors.start(out, "--scenario", "smoke", "--deadline", "0.3")
-    _wait_step(out, 60)
+    p = supervisors.start(out, "--scenario", _longer_smoke(tmp_path, 100.0), "--deadline",
+                          "1.0")
+    now = _wait_step(out, 60)
     run = _run_id(out)
-    assert "stopped vehicle 2" in _cli("stop", "2", "--run", run).stdout
-    # Three deadlines at least. No status call in between: once its Zenoh session is reset
-    # the others stop waiting for it and race ahead (100 steps in one CLI call, seen here).
-    time.sleep(1.0)
-    assert "continued vehicle 2" in _cli("cont", "2", "--run", run).stdout
+    answer = _cli("stop", "2", "--for", "10", "--run", run).stdout
+    assert "stopped vehicle 2" in answer
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
-    assert s["faults"][1]["step"] < 200, "the run raced ahead: too few steps left to rejoin"
+    stop, cont = s["faults"]
+    assert (stop["action"], cont["action"]) == ("stop", "cont")
+    assert stop["step"] > now and cont["step"] - stop["step"] == 50        # 10 s of sim time
     f = s["followers"]["2"]
-    assert f["deadline_misses"] >= 1
+    assert f["deadline_misses"] == 1
+    assert [e["event"] for e in f["membership"]] == ["left", "joined"]
     assert f["final_error_m"] < 0.1
     assert "joining again" in (out / "vehicle-2.log").read_text()
-    assert [x["action"] for x in s["faults"]] == ["stop", "cont"]
 
 
 def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
@@ -224,10 +225,12 @@ def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smok
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
-    # every garbage message is rejected by each of its receivers: one per stream, but the
-    # clock's five pieces reach the leader and every vehicle
+    # every garbage message is rejected by each of its receivers: one per key, but the clock's
+    # five pieces reach the leader, the channel and every vehicle, and control's the channel,
+    # the ocean and the supervisor
     assert sent == 100
-    assert s["rejected_messages"] == sent + 5 * len(smoke.follower_ids)
+    extra_clock, extra_control = 1 + len(smoke.follower_ids), 2
+    assert s["rejected_messages"] == sent + 5 * (extra_clock + extra_control)
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]
 
@@ -281,4 +284,4 @@ def test_scheduled_faults_run_end_to_end(tmp_path):
     # steps after the restart, however long the start took (14-180 steps without the hold).
     steps = sorted(_recorded(RrdReader(str(out / "run.rrd")), "/plots/interval/uuv2"))
     rejoined = steps[int(np.argmax(np.diff(steps))) + 1]
-    assert rejoined - s["faults"][2]["step"] <= ocean_node.JOIN_MARGIN + 3
+    assert rejoined - s["faults"][2]["step"] == topics.JOIN_MARGIN

@@ -102,11 +102,9 @@ def _state(step: int) -> bytes:
 
 def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors):
     """The forged-state attack of issue 10, and insiders with bad clocks."""
-    path = tmp_path / "smoke-long.toml"      # long enough for the intruder to be noticed
-    path.write_text('extends = "smoke"\nname = "smoke-long"\nduration_s = 100.0\n')
-    clean = inprocess.run(scenario.load(str(path)))
+    clean = inprocess.run(scenario.load("smoke"))
     out = tmp_path / "attacked"
-    p = supervisors.start(out, "--scenario", str(path), "--no-record")
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record")
     now = _wait_step(out, 20)
     info = json.loads((out / "processes.json").read_text())
     creds, run = Path(info["credentials"]), info["run"]
@@ -119,41 +117,59 @@ def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors
         assert access.read(creds / f"{user}.json")[1] not in cmdlines      # command line
     # vehicle 2's credentials: it may not speak for the ocean, nor for vehicle 1
     intruder = _outsider(info["endpoint"], access.read(creds / "vehicle-2.json"))
-    noticed_at = time.monotonic() + (FOREIGN_AFTER + 1) * SESSION_CHECK_S
     try:
         for step in range(150, 171, 10):
             intruder.put(keys.key(topics.STATE, 1), _state(step))
             intruder.put(keys.key(topics.COMMAND, 1), codec.encode(
                 "vehicle", 1, step, codec.Command(tau=np.full(5, 300.0))))
-        # the ocean's and the channel's own credentials, with timestamps 100 steps ahead
-        bad = 0
-        for user, key, body in (("ocean", keys.key(topics.STATE, 1), _state(now + 100)),
-                                ("channel", keys.key(topics.INBOX, 1), codec.encode(
-                                    "channel", 1, now + 100, codec.Inbox(packets=())))):
-            s = _outsider(info["endpoint"], access.read(creds / f"{user}.json"))
-            try:
-                s.put(key, body, congestion_control=zenoh.CongestionControl.BLOCK)
-                bad += 1
-                time.sleep(0.3)
-            finally:
-                s.close()
-        # no credentials, or a wrong password: no session at all
-        for login in (None, ("vehicle-2", "guess")):
-            with pytest.raises(zenoh.ZError, match="Unable to connect"):
-                _outsider(info["endpoint"], login)
-        time.sleep(max(0.0, noticed_at - time.monotonic()))   # long enough to be noticed
+        time.sleep(0.5)
     finally:
         intruder.close()
+    # the ocean's and the channel's own credentials, with timestamps 100 steps ahead
+    bad = 0
+    for user, key, body in (("ocean", keys.key(topics.STATE, 1), _state(now + 100)),
+                            ("channel", keys.key(topics.INBOX, 1), codec.encode(
+                                "channel", 1, now + 100, codec.Inbox(packets=())))):
+        s = _outsider(info["endpoint"], access.read(creds / f"{user}.json"))
+        try:
+            s.put(key, body, congestion_control=zenoh.CongestionControl.BLOCK)
+            bad += 1
+            time.sleep(0.3)
+        finally:
+            s.close()
+    # no credentials, or a wrong password: no session at all
+    for login in (None, ("vehicle-2", "guess")):
+        with pytest.raises(zenoh.ZError, match="Unable to connect"):
+            _outsider(info["endpoint"], login)
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]
     assert s["rejected_messages"] == bad == 2          # the forgeries never arrived
-    assert s["foreign_sessions"] == 1                  # but the intruder was seen
-    assert "none of this run's processes" in err
     assert "fell behind" not in (out / "vehicle-1.log").read_text()
     assert not creds.exists()                          # the run's credentials are gone with it
+
+
+def test_someone_holding_the_credentials_is_reported(tmp_path, supervisors):
+    """A session with a process's credentials that is none of the run's processes is logged
+    and counted. In real time (60 s of smoke at x5: 12 s of wall time, whatever the machine's
+    speed), so that the run outlasts the watch's three looks."""
+    out = tmp_path / "watched"
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--realtime", "--speed",
+                          "5")
+    _wait_step(out, 1)
+    info = json.loads((out / "processes.json").read_text())
+    creds = Path(info["credentials"])
+    intruder = _outsider(info["endpoint"], access.read(creds / "vehicle-2.json"))
+    try:
+        time.sleep((FOREIGN_AFTER + 1) * SESSION_CHECK_S)
+    finally:
+        intruder.close()
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    assert _summary(out)["foreign_sessions"] == 1
+    assert "none of this run's processes" in err
 
 
 def test_router_command_and_two_linked_routers(tmp_path, processes):

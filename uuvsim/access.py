@@ -4,12 +4,12 @@ Every process of a run logs in to the router with its own user name and a passwo
 run (Zenoh user-password authentication), and the router's access control list (default deny)
 lets each user put only on its own streams (docs/architecture.md section 5):
 
-- ``ocean``: ``state/*``, ``clock``, ``plant``, ``control`` (join announcements); answers the
-  ``join`` and ``hold`` queries;
+- ``ocean``: ``state/*``, ``clock``, ``plant``, ``control`` (membership announcements);
+  answers the ``join``, ``hold`` and ``fault`` queries;
 - ``leader``: ``tx/0``; ``channel``: ``rx/*``, ``channel``;
 - ``vehicle-<i>``: ``cmd/<i>``, ``tx/<i>``, ``telemetry/<i>``; asks ``join``;
-- ``supervisor``: ``control``; answers ``supervisor``, asks ``hold``; ``cli`` (the fault
-  commands): asks ``supervisor``;
+- ``supervisor``: ``control``; answers ``supervisor``, asks ``hold`` and ``fault``; ``cli``
+  (the fault commands): asks ``supervisor``;
 - ``router``: a router linked to this one (another host) carries everyone's messages. A router
   that links to another logs in to it as ``router``; the one it links to is known by its Zenoh
   id, which every router of a credentials folder writes into :data:`ROUTERS` when it starts
@@ -141,7 +141,7 @@ def acl(run: str, ids, routers: list[str] = ()) -> dict:
     s = topics
     grant("ocean", *speaks("ocean", 0, [f"{s.STATE.name}/*", s.CLOCK.name, s.PLANT.name,
                                         s.CONTROL.name]),
-          answers(s.JOIN_QUERY, s.HOLD_QUERY))
+          answers(s.JOIN_QUERY, s.HOLD_QUERY, s.FAULT_QUERY))
     grant("leader", *speaks("leader", 0, [f"{s.TX.name}/0"]))
     grant("channel", *speaks("channel", 0, [f"{s.INBOX.name}/*", s.CHANNEL.name]))
     for i in ids:
@@ -149,7 +149,7 @@ def acl(run: str, ids, routers: list[str] = ()) -> dict:
             f"{s.COMMAND.name}/{i}", f"{s.TX.name}/{i}", f"{s.TELEMETRY.name}/{i}"]),
             asks(s.JOIN_QUERY))
     grant("supervisor", *speaks("supervisor", 0, [s.CONTROL.name]),
-          answers(s.SUPERVISOR_QUERY), asks(s.HOLD_QUERY))
+          answers(s.SUPERVISOR_QUERY), asks(s.HOLD_QUERY, s.FAULT_QUERY))
     grant(CLI, asks(s.SUPERVISOR_QUERY))
     grant(ROUTER, allow(["ingress"], _ALL_MESSAGES, ["**"]), zids=list(routers))
     return {"enabled": True, "default_permission": "deny", "rules": rules,

@@ -32,7 +32,10 @@ import zenoh
 from uuvsim import access, codec, topics
 
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
-#: Liveliness lease (ms): a hung (SIGSTOPped) process is declared dead after about this long.
+#: Shortest liveliness lease (ms): a hung (SIGSTOPped) process loses its session after about
+#: this long. Lockstep runs use twice their deadline (uuvsim.node.connect, and the router: it
+#: is the router's lease that ends a hung client's session, measured), so that a hang is judged
+#: by the deadline, never by the lease.
 LEASE_MS = 1000
 #: How long a client keeps trying to reach the router at start-up (ms).
 CONNECT_TIMEOUT_MS = 10000
@@ -61,7 +64,8 @@ class Tls:
 
 def config(mode: str, listen=(), connect=(), admin: bool = False,
            login: tuple[str, str] | None = None, dictionary: Path | None = None,
-           acl: dict | None = None, tls: Tls | None = None) -> zenoh.Config:
+           acl: dict | None = None, tls: Tls | None = None,
+           lease_ms: int = LEASE_MS) -> zenoh.Config:
     """A Zenoh config for ``mode`` with explicit endpoints and no scouting; ``login`` (user,
     password) to log in to a router, ``dictionary`` and ``acl`` for a router that checks who
     comes in and what they say."""
@@ -71,7 +75,7 @@ def config(mode: str, listen=(), connect=(), admin: bool = False,
     c.insert_json5("scouting/gossip/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    c.insert_json5("transport/link/tx/lease", str(lease_ms))
     if mode == "client":
         c.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     if admin:
@@ -96,8 +100,8 @@ def config(mode: str, listen=(), connect=(), admin: bool = False,
 
 
 def open_router(listen: str = LOOPBACK_LISTEN, credentials: Path | None = None,
-                acl: dict | None = None, connect=(), tls: Tls | None = None
-                ) -> tuple[zenoh.Session, str]:
+                acl: dict | None = None, connect=(), tls: Tls | None = None,
+                lease_ms: int = LEASE_MS) -> tuple[zenoh.Session, str]:
     """Opens a router session on ``listen`` and returns it with the endpoint clients should use.
 
     With a ``credentials`` folder (:func:`uuvsim.access.write`) the router admits only the users
@@ -109,7 +113,7 @@ def open_router(listen: str = LOOPBACK_LISTEN, credentials: Path | None = None,
         login = access.read(Path(credentials) / f"{access.ROUTER}.json")
         dictionary = Path(credentials) / access.DICTIONARY
     session = zenoh.open(config("router", [listen], connect, admin=True, login=login,
-                                dictionary=dictionary, acl=acl, tls=tls))
+                                dictionary=dictionary, acl=acl, tls=tls, lease_ms=lease_ms))
     try:
         locators: list[str] = []
         for reply in session.get(f"@/{session.zid()}/router", timeout=5.0):
@@ -141,7 +145,8 @@ class Bus:
     """One process's session on the run's bus, with its role and id."""
 
     def __init__(self, connect: str, run: str, role: str, ident: int,
-                 credentials: Path | None = None, tls: Tls | None = None):
+                 credentials: Path | None = None, tls: Tls | None = None,
+                 lease_ms: int = LEASE_MS):
         """A client session on the router at ``connect``, logged in with the user and password
         of the ``credentials`` file (None: without; only a router without authentication lets
         it in)."""
@@ -150,7 +155,8 @@ class Bus:
         self.keys = topics.Keys(run)
         self.role, self.ident = role, ident
         login = access.read(credentials) if credentials is not None else None
-        self.session = zenoh.open(config("client", connect=[connect], login=login, tls=tls))
+        self.session = zenoh.open(config("client", connect=[connect], login=login, tls=tls,
+                                         lease_ms=lease_ms))
         self.rejected = 0
         self._reasons: set[str] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}

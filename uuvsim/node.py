@@ -207,20 +207,34 @@ class Liveness:
 class Membership:
     """Which vehicles take part in step k (for the ocean and the channel).
 
-    Every vehicle of the scenario is a member from the first step. One that dies leaves (after
-    the grace period for its last messages); one that (re)starts takes part again only from
-    the step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`).
+    Every vehicle of the scenario is a member from the first step. One whose process exits
+    leaves (after the grace period for its last messages); one that misses a deadline is
+    dropped (:meth:`drop`); one that (re)starts, or comes back, takes part again only from the
+    step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`). ``on_left(i,
+    cause)`` is told of every departure.
     """
 
-    def __init__(self, live: Liveness, ids, start_step: int):
+    def __init__(self, live: Liveness, ids, start_step: int, on_left=None):
         self.live = live
         self.join_step: dict[int, int] = {i: start_step for i in ids}
         self.left: set[int] = set()
+        self.on_left = on_left
         live.on_death = self._on_death
 
     def _on_death(self, role: str, ident: int) -> None:
-        if role == "vehicle":
+        if role == "vehicle" and ident in self.join_step and ident not in self.left:
             self.left.add(ident)
+            if self.on_left is not None:
+                self.on_left(ident, topics.EXITED)
+
+    def drop(self, i: int) -> None:
+        """Vehicle i missed a deadline: it is no member until it joins again."""
+        with self.live.mailbox.cond:
+            if i in self.left:
+                return
+            self.left.add(i)
+        if self.on_left is not None:
+            self.on_left(i, topics.HUNG)
 
     def join(self, i: int, step: int) -> None:
         with self.live.mailbox.cond:
@@ -256,11 +270,14 @@ def query_id(parameters: str, ids) -> int:
     return i
 
 
-def join(b: bus.Bus, ident: int, log: logging.Logger, timeout_s: float = START_TIMEOUT_S) -> int:
-    """Asks the ocean for the step this vehicle (re)joins at (request/reply)."""
+def join(b: bus.Bus, ident: int, log: logging.Logger, cause: str,
+         timeout_s: float = START_TIMEOUT_S) -> int:
+    """Asks the ocean for the step this vehicle (re)joins at (request/reply); ``cause``:
+    topics.RESTARTED or topics.FELL_BEHIND."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        reply = b.ask(topics.JOIN_QUERY, f"id={ident}", timeout_s=2.0)
+        reply = b.ask(topics.JOIN_QUERY, f"id={ident}&cause={cause.replace(' ', '-')}",
+                      timeout_s=2.0)
         if reply is not None:
             answer = json.loads(reply)
             if "step" in answer:
@@ -279,10 +296,20 @@ def report_health(b: bus.Bus, step: int, final: bool = False) -> None:
             rejected=b.rejected, cpu_s=time.process_time(), zid=str(b.session.zid())))
 
 
+def lease_for(deadline_s: float) -> int:
+    """The session lease (ms) of a run whose waits have this deadline: twice the deadline."""
+    return max(bus.LEASE_MS, int(2000 * deadline_s))
+
+
 def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:
+    """This process's session, with a lease of twice its deadline: a hang shorter than the
+    deadline keeps the session (and so costs nothing but the wait)."""
     tls = bus.Tls(*args.tls) if args.tls else None
+    lease_ms = lease_for(args.deadline)
     try:
-        return bus.Bus(args.connect, args.run, role, ident, args.credentials, tls)
+        b = bus.Bus(args.connect, args.run, role, ident, args.credentials, tls, lease_ms)
+        report_health(b, args.start_step, final=True)   # at once: the supervisor learns our id
+        return b
     except ValueError as err:   # a credentials or TLS file that cannot be used
         log.error("%s", err)
         sys.exit(2)

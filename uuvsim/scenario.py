@@ -767,6 +767,31 @@ def load(name_or_path: str) -> Scenario:
     return from_dict(table, str(path), sources)
 
 
+#: Keys of a summary's fault entry that are not the scenario's (``[[faults]]``).
+_FAULT_RECORD_ONLY = ("step", "source")
+
+
+def with_faults(scenario: Scenario, entries: list, source: str) -> Scenario:
+    """The scenario with its ``[[faults]]`` replaced by ``entries`` (a run summary's
+    ``faults``: the scenario's own form plus its step and source), checked."""
+    faults = []
+    for n, entry in enumerate(entries):
+        where = f"faults[{n}]"
+        if not isinstance(entry, dict):
+            raise ScenarioError(f"{source}: {where}: expected a table, got {entry!r}")
+        table = {k: v for k, v in entry.items() if k not in _FAULT_RECORD_ONLY}
+        try:
+            faults.append(_build(Fault, table, where))
+        except ScenarioError as err:
+            raise ScenarioError(f"{source}: {err}") from None
+    out = dataclasses.replace(scenario, faults=tuple(faults))
+    try:
+        out.check()
+    except ScenarioError as err:
+        raise ScenarioError(f"{source}: {err}") from None
+    return out
+
+
 def with_overrides(scenario: Scenario, seed: int | None = None,
                    duration_s: float | None = None, solver: str | None = None) -> Scenario:
     """The scenario with the command line's --seed, --duration and --solver applied, and

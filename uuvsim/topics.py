@@ -51,6 +51,15 @@ ALIVE = "alive"
 SUPERVISOR_QUERY = "supervisor"
 JOIN_QUERY = "join"
 HOLD_QUERY = "hold"
+#: The supervisor registers a fault it will carry out at a step (the ocean holds the clock
+#: there until the supervisor's ``control`` "done" for that step).
+FAULT_QUERY = "fault"
+#: A (re)joining vehicle takes part from this many steps after the ocean's current step (so
+#: that the channel hears of it in time).
+JOIN_MARGIN = 5
+#: Why a vehicle left or joined the run (``control`` "left" / "joined", summary "membership").
+EXITED, KILLED, HUNG = "exited", "killed", "hang past the deadline"
+RESTARTED, FELL_BEHIND = "restarted", "fell behind"
 
 
 def check_run_id(run: str) -> str:

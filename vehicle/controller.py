@@ -90,6 +90,7 @@ class DrmpcController:
         """(Re)starts at ``step`` from the true state, with no neighbour information."""
         self.feso.reset(eta, nu)
         self.table.forget()
+        self.outer.forget()
         self.nu_bar = np.array(nu, dtype=float)
         self.tau_prev = np.zeros(model.DOF)
         self.plan_nu: np.ndarray | None = None   # nu*(s | t_k), s = 0..N-1

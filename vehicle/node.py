@@ -44,7 +44,7 @@ def run(args, scenario: Scenario, log) -> int:
         b.subscribe(topics.CLOCK, on_clock)
         b.watch_alive(live.on_change)
         b.declare_alive()
-        k = node.join(b, i, log) if args.join else args.start_step
+        k = node.join(b, i, log, topics.RESTARTED) if args.join else args.start_step
         timeout = node.START_TIMEOUT_S
         while k < scenario.steps and not stop:
             window.advance(k)
@@ -68,7 +68,7 @@ def run(args, scenario: Scenario, log) -> int:
                 # information.
                 log.warning("fell behind at step %d (the ocean is at %d): joining again",
                             k, window.clock)
-                k = node.join(b, i, log)
+                k = node.join(b, i, log, topics.FELL_BEHIND)
                 controller.started = False
                 mailbox.discard_before(k)
                 continue

@@ -381,6 +381,12 @@ class OuterNmpc:
 
     # --- solving -----------------------------------------------------------------------------
 
+    def forget(self) -> None:
+        """Drops what the solver keeps between triggers (the ipopt multipliers of its warm
+        starts): a vehicle that starts again starts as a new one."""
+        self._warm.clear()
+        self._terminal_multiplier.clear()
+
     def solve_all(self, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
                   neighbours: list[np.ndarray | None], x0: np.ndarray,
                   accept=None) -> dict[int, OuterSolution]:
