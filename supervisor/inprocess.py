@@ -39,6 +39,10 @@ class StepRecord:
     deliveries: list
     in_flight: int
     dropped: int
+    #: Followers whose command was not applied at k, and those of them past a deadline (a
+    #: stop at this step: the processes' hang).
+    silent: tuple[int, ...] = ()
+    late: tuple[int, ...] = ()
 
 
 def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
@@ -56,8 +60,10 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     for k in range(scenario.steps):
         if stop is not None and stop():
             break
+        misses = dict(summary.deadline_misses)
         for fault in faults.get(k, ()):
             _apply(fault, controllers, fleet, summary, scenario)
+        late = tuple(i for i in scenario.follower_ids if summary.deadline_misses[i] > misses[i])
         fleet.join_due(k)
         running = fleet.running
         inbox, deliveries, _ = channel.deliver(k)
@@ -83,7 +89,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             for i, p in plant.plants.items():
                 truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy(), currents[i])
             on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight,
-                               channel.totals()["dropped"]))
+                               channel.totals()["dropped"], silent, late))
     summary.channel = channel.totals()
     summary.cpu_s = {"in-process": time.process_time()}
     return summary.build(time.perf_counter() - start)

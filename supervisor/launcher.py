@@ -26,6 +26,7 @@ from supervisor import inprocess
 from supervisor import summary as summary_mod
 from supervisor.fleet import Fleet, credentials_dir, register
 from supervisor.recording import Recorder
+from supervisor.series import SeriesWriter
 from uuvsim import access, bus, codec, node, topics
 from uuvsim.scenario import Scenario
 
@@ -45,6 +46,7 @@ class Collector:
     scenario: Scenario
     builder: summary_mod.SummaryBuilder
     recorder: Recorder | None
+    series: SeriesWriter
     lock: threading.Lock = field(default_factory=threading.Lock)
     plants: dict[int, codec.PlantTruth] = field(default_factory=dict)
     next_step: int = 0
@@ -84,6 +86,8 @@ class Collector:
         if i in self.silent_at[k] or i not in self.builder.broadcasts:
             return
         self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms))
+        self.series.add_control(k, i, t.triggered, t.interval, t.fallback, t.nu_ref,
+                                t.disturbance)
         if self.recorder is not None:
             self.recorder.add_telemetry(k, i, t.triggered, t.interval, t.nu_ref, t.disturbance)
 
@@ -101,6 +105,8 @@ class Collector:
             self.delivered += len(r.delivered)
             self.channel_sent, self.channel_dropped = r.sent, r.dropped
             self.in_flight = r.in_flight
+            # the report of step k lists what went into the inboxes of step k + 1
+            self.series.add_deliveries(m.step + 1, [d.receiver for d in r.delivered])
             if self.recorder is not None:
                 self.recorder.add_channel(m.step, [d.delay for d in r.delivered], r.dropped,
                                           r.in_flight)
@@ -130,9 +136,10 @@ class Collector:
                     self._telemetry(k, i, t)
                 for i in p.late:
                     self.builder.deadline_misses[i] += 1
+                truth = {i: (p.eta[n], p.nu[n], p.tau[n], p.tau_d[n], p.current[n])
+                         for n, i in enumerate(p.ids)}
+                self.series.add_plant(k, eta0, truth, errors, p.silent, p.late)
                 if self.recorder is not None:
-                    truth = {i: (p.eta[n], p.nu[n], p.tau[n], p.tau_d[n], p.current[n])
-                             for n, i in enumerate(p.ids)}
                     self.recorder.add_plant(k, eta0, truth, errors)
                 self.next_step += 1
 
@@ -186,10 +193,15 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
                    record: bool = True) -> dict:
     recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
     progress = Progress(scenario)
+    series = SeriesWriter(scenario)
     broadcasts = {i: 0 for i in scenario.follower_ids}
 
     def on_step(rec: inprocess.StepRecord) -> None:
+        series.add_plant(rec.k, rec.eta0, rec.truth, rec.errors, rec.silent, rec.late)
+        series.add_deliveries(rec.k, [d.receiver for d in rec.deliveries])
         for i, out in rec.outputs.items():
+            series.add_control(rec.k, i, out.triggered, out.interval, out.fallback,
+                               out.nu_ref, out.disturbance)
             broadcasts[i] += int(out.triggered)
             if recorder is not None:
                 recorder.add_telemetry(rec.k, i, out.triggered, out.interval, out.nu_ref,
@@ -203,6 +215,7 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
     result = None
     try:
         result = inprocess.run(scenario, on_step, stop=stop.is_set)
+        series.write(out_dir / "series.parquet")
     finally:
         progress.done()
         if recorder is not None:
@@ -238,7 +251,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
         endpoint = connect
     status = 0
     recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
-    collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder)
+    collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder,
+                          SeriesWriter(scenario))
     progress = Progress(scenario)
     if realtime is not None:
         deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
@@ -317,6 +331,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             collector.finish({(step, target) for step, action, target, _, _ in fleet.done
                               if action in ("kill", "restart")})
             result = collector.builder.build(time.perf_counter() - start)
+            collector.series.write(out_dir / "series.parquet")
     finally:
         fleet.end()
         progress.done()

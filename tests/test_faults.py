@@ -140,8 +140,11 @@ def test_stop_for_a_while_from_the_terminal(tmp_path, supervisors):
     """``stop 2 --for 10``: hung for 10 s of simulated time, caught by the deadline, then it
     joins again and converges; where it all happens does not depend on the machine's speed."""
     out = tmp_path / "stop"
+    # Deadline 3 s: one missed deadline drops a vehicle until it joins again, and a vehicle that
+    # has just rejoined far from its slot solves slowly at first (ipopt takes over; on a
+    # loaded machine a 1 s deadline was missed again, seen)
     p = supervisors.start(out, "--scenario", _longer_smoke(tmp_path, 100.0), "--deadline",
-                          "1.0")
+                          "3.0")
     now = _wait_step(out, 60)
     run = _run_id(out)
     answer = _cli("stop", "2", "--for", "10", "--run", run).stdout

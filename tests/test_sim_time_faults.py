@@ -42,12 +42,13 @@ def test_a_hang_shorter_than_the_deadline_costs_nothing(tmp_path, supervisors, s
 
 def test_a_hang_past_the_deadline_is_dropped_counted_and_rejoins(tmp_path):
     """A stop of 10 s of simulated time (SIGSTOP at t = 20 s, SIGCONT at 30 s): the ocean waits
-    the deadline (1 s of wall time), drops it, and it joins again after the SIGCONT; the same
-    run as in-process, whatever the machine's speed."""
+    the deadline (3 s of wall time: see test_faults.test_stop_for_a_while_from_the_terminal),
+    drops it, and it joins again after the SIGCONT; the same run as in-process, whatever the
+    machine's speed."""
     path = _long_smoke(tmp_path, "smoke-stop", faults='[[faults]]\nat_s = 20.0\naction = "stop"'
                        '\ntarget = 2\n[[faults]]\nat_s = 30.0\naction = "cont"\ntarget = 2\n')
     ref = inprocess.run(scenario.load(path))
-    s = _up(tmp_path / "stop", "--scenario", path, "--deadline", "1.0")
+    s = _up(tmp_path / "stop", "--scenario", path, "--deadline", "3.0")
     assert s["trajectory_sha256"] == ref["trajectory_sha256"]
     assert s["followers"] == ref["followers"]
     f = s["followers"]["2"]

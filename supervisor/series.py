@@ -1,0 +1,110 @@
+"""Per-step data of a run: ``DIR/series.parquet``, for a researcher's own analysis.
+
+One row per follower and step (and one per step for the virtual leader, ``follower`` = 0, with
+its reference pose only), in step order and then follower order:
+
+- ``step``, ``t_s``, ``follower``;
+- the true ``eta`` (``x`` .. ``psi``, NED m and rad), ``nu`` (``u`` .. ``r``, body m/s and rad/s)
+  at the start of the step, the thrust ``tau_u`` .. ``tau_r`` applied over it (N, N m), the
+  formation ``error_m`` (eq. 3, position part), the ocean current at the vehicle
+  (``current_n``, ``current_e``, ``current_d``, m/s), and ``disturbance_*``: the total disturbance
+  as the nominal model sees it (what the FESO should estimate, N and N m);
+- from the controller, when its command was applied (null otherwise): ``triggered``,
+  ``interval`` (H*, steps), ``fallback``, ``nu_ref`` (``u_ref`` .. ``r_ref``) and the FESO
+  estimate ``feso_*``;
+- ``packets_received`` (delivered into its inbox for this step), ``silent`` (no command of it
+  applied) and ``late`` (alive but past the deadline).
+
+Both runners fill it from what they see (the processes: the plant, telemetry and channel
+messages), and the files are equal. Solve times are left out: they are the machine's, not the
+run's (they are in ``summary.json``).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from uuvsim.model import ETA_NAMES, NU_NAMES, TAU_NAMES
+from uuvsim.scenario import LEADER_ID, Scenario
+
+_FLOATS = ([*ETA_NAMES, *NU_NAMES, *TAU_NAMES, "error_m", "current_n", "current_e",
+            "current_d"] + [f"disturbance_{n}" for n in TAU_NAMES])
+_CONTROL = [f"{n}_ref" for n in NU_NAMES] + [f"feso_{n}" for n in TAU_NAMES]
+
+
+class SeriesWriter:
+    """Collects a run's steps; :meth:`write` makes the Parquet file."""
+
+    def __init__(self, scenario: Scenario):
+        self.dt = scenario.dt_s
+        self._plant: list[tuple[int, int, list[float], bool, bool]] = []
+        self._leader: list[tuple[int, np.ndarray]] = []
+        self._control: dict[tuple[int, int], tuple[bool, int, bool, list[float]]] = {}
+        self._received: dict[tuple[int, int], int] = defaultdict(int)
+
+    def add_plant(self, k: int, eta0: np.ndarray, truth: dict, errors: dict[int, float],
+                  silent=(), late=()) -> None:
+        """Step k: ``truth[i] = (eta, nu, tau, tau_d, current)``; the leader's reference eta0."""
+        self._leader.append((k, np.asarray(eta0, dtype=float)))
+        for i in sorted(truth):
+            eta, nu, tau, tau_d, current = truth[i]
+            values = [*map(float, eta), *map(float, nu), *map(float, tau), float(errors[i]),
+                      *map(float, current), *map(float, tau_d)]
+            self._plant.append((k, i, values, i in silent, i in late))
+
+    def add_control(self, k: int, i: int, triggered: bool, interval: int, fallback: bool,
+                    nu_ref, disturbance) -> None:
+        """What follower i's controller did at step k (only for a command that was applied)."""
+        self._control[(k, i)] = (bool(triggered), int(interval), bool(fallback),
+                                 [*map(float, nu_ref), *map(float, disturbance)])
+
+    def add_deliveries(self, k: int, receivers) -> None:
+        """The receivers of the packets delivered into the inboxes of step k."""
+        for i in receivers:
+            self._received[(k, i)] += 1
+
+    def table(self) -> pa.Table:
+        rows = sorted([(k, LEADER_ID, eta0) for k, eta0 in self._leader]
+                      + [(k, i, values) for k, i, values, *_ in self._plant],
+                      key=lambda r: (r[0], r[1]))
+        flags = {(k, i): (s, late) for k, i, _, s, late in self._plant}
+        steps = np.array([r[0] for r in rows], dtype=np.int64)
+        ids = np.array([r[1] for r in rows], dtype=np.int64)
+        columns: dict[str, pa.Array] = {
+            "step": pa.array(steps), "t_s": pa.array(steps * self.dt),
+            "follower": pa.array(ids)}
+        for n, name in enumerate(_FLOATS):
+            if name in ETA_NAMES:
+                values = [r[2][n] for r in rows]     # the leader has its pose
+            else:
+                values = [None if i == LEADER_ID else r[2][n] for r, i in zip(rows, ids,
+                                                                               strict=True)]
+            columns[name] = pa.array(values, type=pa.float64())
+        control = [self._control.get((int(k), int(i))) for k, i in zip(steps, ids, strict=True)]
+        columns["triggered"] = pa.array([c and c[0] for c in control], type=pa.bool_())
+        columns["interval"] = pa.array([c and c[1] for c in control], type=pa.int64())
+        columns["fallback"] = pa.array([c and c[2] for c in control], type=pa.bool_())
+        for n, name in enumerate(_CONTROL):
+            columns[name] = pa.array([c and c[3][n] for c in control], type=pa.float64())
+        follower = ids != LEADER_ID
+        columns["packets_received"] = pa.array(
+            [self._received.get((int(k), int(i)), 0) if f else None
+             for k, i, f in zip(steps, ids, follower, strict=True)], type=pa.int64())
+        for n, name in enumerate(("silent", "late")):
+            columns[name] = pa.array(
+                [flags[(int(k), int(i))][n] if f else None
+                 for k, i, f in zip(steps, ids, follower, strict=True)], type=pa.bool_())
+        return pa.table(columns)
+
+    def write(self, path: Path) -> Path:
+        """Writes the table to ``path`` (via a temporary file: a reader never sees half)."""
+        path = Path(path)
+        tmp = path.with_suffix(".parquet.tmp")
+        pq.write_table(self.table(), tmp)
+        tmp.replace(path)
+        return path

@@ -1,0 +1,66 @@
+"""series.parquet: one row per follower and step, the summary's numbers from it, and the same
+file from the processes and in-process."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import pytest
+
+from supervisor.summary import SETTLE_S
+from tests.test_integration import RUN_TIMEOUT_S
+
+
+def _up(out, *args):
+    done = subprocess.run([sys.executable, "-m", "supervisor", "up", "--out", str(out),
+                           "--scenario", "smoke", "--no-record", *args],
+                          capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads((out / "summary.json").read_text()), pq.read_table(out / "series.parquet")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("series")
+    return _up(tmp / "in-process", "--in-process"), _up(tmp / "processes")
+
+
+def test_one_row_per_follower_and_step_and_the_leader(runs):
+    (summary, table), _ = runs
+    steps, ids = summary["steps"], [int(i) for i in summary["followers"]]
+    assert table.num_rows == steps * (len(ids) + 1)
+    rows = table.select(["step", "follower"]).to_pylist()
+    assert [(r["step"], r["follower"]) for r in rows] == [
+        (k, i) for k in range(steps) for i in [0, *ids]]
+    leader = table.filter(pc.equal(table["follower"], 0)).to_pydict()
+    assert leader["error_m"] == [None] * steps and leader["x"][0] is not None
+
+
+def test_the_errors_give_back_the_summary(runs):
+    (summary, table), _ = runs
+    data = table.to_pydict()
+    dt = summary["dt_s"]
+    for i, f in summary["followers"].items():
+        errs = [e for e, k, j in zip(data["error_m"], data["step"], data["follower"],
+                                     strict=True) if j == int(i) and k * dt >= SETTLE_S - 1e-9]
+        sq = 0.0
+        for e in errs:
+            sq += e * e
+        assert max(errs) == f["max_error_after_30s_m"]
+        assert math.sqrt(sq / len(errs)) == f["rms_error_after_30s_m"]
+        triggered = [t for t, j in zip(data["triggered"], data["follower"], strict=True)
+                     if j == int(i)]
+        assert sum(bool(t) for t in triggered) == f["broadcasts"]
+
+
+def test_processes_and_in_process_write_the_same_file(runs):
+    (_, a), (_, b) = runs
+    assert a.schema == b.schema
+    assert a.equals(b)
+    received = a.filter(pc.greater(a["follower"], 0))["packets_received"].to_pylist()
+    assert sum(received) > 0
