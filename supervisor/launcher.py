@@ -63,6 +63,8 @@ class Collector:
     #: dropped for a hang may still publish the steps it was too late for).
     pending: dict[int, list] = field(default_factory=dict)
     silent_at: dict[int, frozenset] = field(default_factory=dict)
+    #: False in real time: a late command is applied a step later, and its broadcast went out.
+    lockstep: bool = True
     #: Departures and joins announced by the ocean: (step, event, vehicle, cause).
     membership: list[tuple[int, str, int, str]] = field(default_factory=list)
     own_rejected: int = 0
@@ -83,7 +85,7 @@ class Collector:
                 self.pending.setdefault(m.step, []).append((i, m.body))
 
     def _telemetry(self, k: int, i: int, t) -> None:
-        if i in self.silent_at[k] or i not in self.builder.broadcasts:
+        if (self.lockstep and i in self.silent_at[k]) or i not in self.builder.broadcasts:
             return
         self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms))
         self.series.add_control(k, i, t.triggered, t.interval, t.fallback, t.nu_ref,
@@ -252,7 +254,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     status = 0
     recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
     collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder,
-                          SeriesWriter(scenario))
+                          SeriesWriter(scenario), lockstep=realtime is None)
     progress = Progress(scenario)
     if realtime is not None:
         deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
