@@ -109,9 +109,10 @@ class Collector:
             self.in_flight = r.in_flight
             # the report of step k lists what went into the inboxes of step k + 1
             self.series.add_deliveries(m.step + 1, [d.receiver for d in r.delivered])
-            if self.recorder is not None:
-                self.recorder.add_channel(m.step, [d.delay for d in r.delivered], r.dropped,
-                                          r.in_flight)
+            if self.recorder is not None and m.step + 1 < self.scenario.steps:
+                # stamped as in-process: the step of the inboxes it filled
+                self.recorder.add_channel(m.step + 1, [d.delay for d in r.delivered],
+                                          r.dropped, r.in_flight)
 
     def on_health(self, m: codec.Message, _i) -> None:
         with self.lock:

@@ -285,6 +285,10 @@ def test_scheduled_faults_run_end_to_end(tmp_path):
     assert s["steps"] == sc.steps
     # The ocean held the clock while vehicle 2's process started: it rejoins a fixed number of
     # steps after the restart, however long the start took (14-180 steps without the hold).
-    steps = sorted(_recorded(RrdReader(str(out / "run.rrd")), "/plots/interval/uuv2"))
+    reader = RrdReader(str(out / "run.rrd"))
+    events = sum(c.num_rows for c in reader.stream().filter(content="/events",
+                                                            is_static=False).to_chunks())
+    assert events == 5          # the three faults, vehicle 2 leaving and joining again
+    steps = sorted(_recorded(reader, "/plots/interval/uuv2"))
     rejoined = steps[int(np.argmax(np.diff(steps))) + 1]
     assert rejoined - s["faults"][2]["step"] == topics.JOIN_MARGIN
