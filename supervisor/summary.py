@@ -202,7 +202,8 @@ def table(summary: dict) -> str:
         return "-" if v is None else format(v, spec)
 
     f = summary["followers"]
-    rows.append(("Periodic control", *[str(summary["steps"]) for _ in ids]))
+    # what a periodic controller (H = 1) would send: one broadcast per step (Table 1's row)
+    rows.append(("Periodic (1 per step)", *[str(summary["steps"]) for _ in ids]))
     rows.append(("Self-triggered", *[str(f[i]["broadcasts"]) for i in ids]))
     rows.append(("max err t>=30s (m)", *[fmt(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
     rows.append(("rms err t>=30s (m)", *[fmt(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import msgpack
@@ -165,7 +166,8 @@ def test_stop_for_a_while_from_the_terminal(tmp_path, supervisors):
 def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
     """Five bad messages for one key: random bytes, oversize, non-finite, wrong version,
     and a spoofed sender (or a wrong role where the key names no vehicle)."""
-    rng = np.random.default_rng(abs(hash((stream.name, ident))) % 2**32)
+    # a stable seed (hash() of a str changes with PYTHONHASHSEED)
+    rng = np.random.default_rng(zlib.crc32(f"{stream.name}/{ident}".encode()))
     envelope_id = 0 if ident is None else ident
     role = stream.roles[0]
     nan_body = {

@@ -47,6 +47,7 @@ def test_processes_match_the_in_process_reference(smoke_runs):
     assert (a["mode"], b["mode"]) == ("processes", "in-process")
     assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
     assert "Self-triggered" in procs.stdout            # the Table-1 printout
+    assert "Periodic (1 per step)" in procs.stdout
     for role in ("ocean", "leader", "channel", "vehicle-1", "vehicle-2", "vehicle-3"):
         assert (out / f"{role}.log").exists()
 
