@@ -74,7 +74,7 @@ def run(args, scenario: Scenario, log) -> int:
 
         def on_fault(parameters: str) -> bytes:
             """``step=N`` or ``step=next``: hold the clock at that step for a fault."""
-            fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+            fields = topics.query_fields(parameters)
             with mailbox.cond:
                 first = current["step"] + 1
                 wanted = fields.get("step", "next")
@@ -93,7 +93,7 @@ def run(args, scenario: Scenario, log) -> int:
 
         def on_hold(parameters: str) -> bytes:
             i = node.query_id(parameters, ids)
-            only_if_dropped = "if=dropped" in parameters.split("&")
+            only_if_dropped = topics.query_fields(parameters).get("if") == "dropped"
             if args.realtime is None and (not only_if_dropped or i in members.left):
                 with mailbox.cond:
                     holds.add(i)
@@ -102,7 +102,7 @@ def run(args, scenario: Scenario, log) -> int:
 
         def on_join(parameters: str) -> bytes:
             i = node.query_id(parameters, ids)
-            fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+            fields = topics.query_fields(parameters)
             cause = fields.get("cause", topics.RESTARTED).replace("-", " ")
             step = current["step"] + topics.JOIN_MARGIN
             with mailbox.cond:

@@ -35,13 +35,6 @@ def _positive(kind):
     return parse
 
 
-def _run_id(text: str) -> str:
-    try:
-        return topics.check_run_id(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
 def _sim_time(text: str) -> tuple[float, str]:
     """``40`` / ``40s`` (seconds of simulated time) or ``200steps``: (value, unit)."""
     t = text.strip().lower()
@@ -94,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "'supervisor router'); without: log in to nobody")
     up.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
                     help="with --connect to a tls/ endpoint: mutual TLS files")
-    up.add_argument("--run", type=_run_id, metavar="ID",
+    up.add_argument("--run", type=node.run_id_arg, metavar="ID",
                     help="run id (key namespace; default: made from the run folder), for "
                          "processes started by hand on other hosts")
     up.add_argument("--start", type=_names, metavar="NAMES",

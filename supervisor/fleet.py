@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from uuvsim import access
+from uuvsim import access, topics
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
@@ -264,7 +264,7 @@ class Fleet:
     def answer(self, parameters: str) -> bytes:
         """The supervisor's queryable: ``action=status``, or ``action=kill&target=3`` with
         ``at=<step>|next`` (default next) and, for a stop, ``for=<steps>`` (then a cont)."""
-        fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+        fields = topics.query_fields(parameters)
         try:
             action = fields.get("action", "")
             if action == "status":

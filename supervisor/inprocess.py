@@ -60,10 +60,8 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     for k in range(scenario.steps):
         if stop is not None and stop():
             break
-        misses = dict(summary.deadline_misses)
-        for fault in faults.get(k, ()):
-            _apply(fault, controllers, fleet, summary, scenario)
-        late = tuple(i for i in scenario.follower_ids if summary.deadline_misses[i] > misses[i])
+        late = tuple(i for fault in faults.get(k, ())
+                     if (i := _apply(fault, controllers, fleet, summary, scenario)) is not None)
         fleet.join_due(k)
         running = fleet.running
         inbox, deliveries, _ = channel.deliver(k)
@@ -119,13 +117,13 @@ class _Fleet:
 
 
 def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuilder,
-           scenario: Scenario) -> None:
+           scenario: Scenario) -> int | None:
     """A vehicle fault at its exact step, as the processes carry it out.
 
     kill: the vehicle is gone (its plant drifts under the silent-thrust policy); restart: a
     fresh controller joins JOIN_MARGIN steps later from the true state; stop: a hang past the
     deadline (silent, controller frozen); cont: it falls behind and joins again JOIN_MARGIN
-    steps later, from the true state.
+    steps later, from the true state. Returns the vehicle the fault made late (a stop), or None.
     """
     i, k = fault.target, fault.step(scenario.dt_s)
     summary.add_fault(k, fault.action, i, "scenario")
@@ -145,8 +143,10 @@ def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuild
         fleet.stopped.add(i)
         summary.deadline_misses[i] += 1
         summary.add_membership(k, "left", i, topics.HUNG)
+        return i
     elif fault.action == "cont" and i in fleet.stopped:
         fleet.stopped.discard(i)
         controllers[i].started = False
         fleet.joins[i] = k + topics.JOIN_MARGIN
         summary.add_membership(k + topics.JOIN_MARGIN, "joined", i, topics.FELL_BEHIND)
+    return None

@@ -40,7 +40,8 @@ def parser(role: str, description: str) -> argparse.ArgumentParser:
     p = Parser(prog=f"python -m {role}", description=description)
     p.add_argument("--connect", required=True, help="Zenoh endpoint of the router, "
                    "e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--run", required=True, type=_run_id, help="run id (key namespace)")
+    p.add_argument("--run", required=True, type=run_id_arg,
+                   help="run id (key namespace)")
     p.add_argument("--scenario", required=True, help="scenario name or TOML path")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="cut the scenario short (s)")
@@ -61,7 +62,8 @@ def parser(role: str, description: str) -> argparse.ArgumentParser:
     return p
 
 
-def _run_id(text: str) -> str:
+def run_id_arg(text: str) -> str:
+    """argparse type of a run id (topics.check_run_id)."""
     try:
         return topics.check_run_id(text)
     except ValueError as err:
@@ -260,7 +262,7 @@ def fleet(scenario) -> list[tuple[str, int]]:
 
 def query_id(parameters: str, ids) -> int:
     """The vehicle id of a query's ``id=I`` parameter; ValueError for anything else."""
-    fields = dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+    fields = topics.query_fields(parameters)
     try:
         i = int(fields["id"])
     except (KeyError, ValueError):

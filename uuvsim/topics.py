@@ -62,6 +62,11 @@ EXITED, KILLED, HUNG = "exited", "killed", "hang past the deadline"
 RESTARTED, FELL_BEHIND = "restarted", "fell behind"
 
 
+def query_fields(parameters: str) -> dict[str, str]:
+    """The ``key=value`` pairs of a query's parameters (``id=2&cause=restarted``)."""
+    return dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
+
+
 def check_run_id(run: str) -> str:
     if not _RUN_ID.match(run):
         raise ValueError(f"run id {run!r}: use 1-64 letters, digits, '_', '-' or '.'")
