@@ -5,7 +5,8 @@ a running supervisor over Zenoh, found by ``--run ID`` or as the only run going 
 (with the run's own ``cli`` credentials); ``router`` runs a standalone Zenoh router with
 authentication and access control, for runs across hosts (supervisor.router);
 ``reproduce`` runs the paper reproductions (supervisor.reproduce); ``bench`` times a scenario
-in-process and through the processes (supervisor.bench).
+in-process and through the processes (supervisor.bench); ``report DIR`` draws a run's figures
+(supervisor.report); ``sweep`` runs a grid of parameters and seeds (supervisor.sweep).
 """
 
 from __future__ import annotations
@@ -73,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--scenario", default="smoke",
                     help=f"shipped name ({', '.join(scenario.shipped())}) or a TOML path "
                          f"(default: smoke)")
+    up.add_argument("--set", dest="settings", action="append", default=[],
+                    metavar="KEY=VALUE",
+                    help="override one scenario key, e.g. controller.hbar=2 (repeatable; "
+                         "checked like the file)")
     up.add_argument("--out", type=Path, help="run folder (default runs/<time>-<scenario>/)")
     up.add_argument("--seed", type=int, help="override the scenario's seed")
     up.add_argument("--duration", type=_positive(float), help="cut the scenario short (s)")
@@ -126,14 +131,17 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("bench", help="speed: in-process against processes (see --help)",
                    add_help=False)
+    sub.add_parser("report", help="paper-style figures and Table 1 of a run folder (see "
+                                  "--help)", add_help=False)
+    sub.add_parser("sweep", help="a grid of scenario parameters and seeds, in parallel (see "
+                                 "--help)", add_help=False)
     return p
 
 
 def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     try:
-        path = scenario.resolve(args.scenario)
-        sc = scenario.with_overrides(scenario.load(str(path)), args.seed, args.duration,
-                                     args.solver)
+        sc = scenario.with_overrides(scenario.load(args.scenario, _settings(args.settings)),
+                                     args.seed, args.duration, args.solver)
         if args.faults_from is not None:
             sc = scenario.with_faults(sc, _faults_of(args.faults_from), str(args.faults_from))
     except scenario.ScenarioError as err:
@@ -162,6 +170,9 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         p.exit(2, f"{p.prog}: error: --out {out_dir}: folder exists and is not empty "
                   f"(choose another; nothing was overwritten)\n")
     out_dir.mkdir(parents=True, exist_ok=True)
+    # what the run ran, resolved; the processes load it (so --set, --seed, --faults-from and
+    # the rest reach every one of them)
+    path = scenario.write_json(sc, out_dir / "scenario.json")
     run_id = args.run or launcher.run_id_for(out_dir)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -181,6 +192,18 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     print(summary.table(result))
     print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
     return status
+
+
+def _settings(texts: list[str]) -> dict[str, object]:
+    """``--set KEY=VALUE`` options as a dict (scenario.ScenarioError if malformed)."""
+    settings = {}
+    for text in texts:
+        key, values = scenario.parse_setting(text)
+        if len(values) != 1:
+            raise scenario.ScenarioError(f"--set {text}: one value per key for a run (a grid "
+                                         f"of values is for 'supervisor sweep')")
+        settings[key] = values[0]
+    return settings
 
 
 def _faults_of(path: Path) -> list:
@@ -270,6 +293,16 @@ def main(argv=None) -> None:
         from supervisor import bench
 
         bench.main(argv[1:])
+        return
+    if argv[:1] == ["report"]:
+        from supervisor import report
+
+        report.main(argv[1:])
+        return
+    if argv[:1] == ["sweep"]:
+        from supervisor import sweep
+
+        sweep.main(argv[1:])
         return
     p = build_parser()
     args = p.parse_args(argv)

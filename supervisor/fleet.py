@@ -97,11 +97,8 @@ class Fleet:
     # --- starting ----------------------------------------------------------------------------
 
     def command(self, role: str, ident: int | None, join: bool = False) -> list[str]:
-        sc = self.scenario
         cmd = [sys.executable, "-m", role, "--connect", self.endpoint, "--run", self.run_id,
-               "--scenario", str(self.scenario_path), "--seed", str(sc.seed),
-               "--duration", repr(sc.duration_s), "--solver", sc.controller.solver,
-               "--deadline", repr(self.deadline_s),
+               "--scenario", str(self.scenario_path), "--deadline", repr(self.deadline_s),
                "--supervisor-pid", str(os.getpid())]
         if ident is not None:
             cmd += ["--id", str(ident)]

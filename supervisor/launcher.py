@@ -108,7 +108,7 @@ class Collector:
             self.channel_sent, self.channel_dropped = r.sent, r.dropped
             self.in_flight = r.in_flight
             # the report of step k lists what went into the inboxes of step k + 1
-            self.series.add_deliveries(m.step + 1, [d.receiver for d in r.delivered])
+            self.series.add_deliveries(m.step + 1, r.delivered)
             if self.recorder is not None and m.step + 1 < self.scenario.steps:
                 # stamped as in-process: the step of the inboxes it filled
                 self.recorder.add_channel(m.step + 1, [d.delay for d in r.delivered],
@@ -201,7 +201,7 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
 
     def on_step(rec: inprocess.StepRecord) -> None:
         series.add_plant(rec.k, rec.eta0, rec.truth, rec.errors, rec.silent, rec.late)
-        series.add_deliveries(rec.k, [d.receiver for d in rec.deliveries])
+        series.add_deliveries(rec.k, rec.deliveries)
         for i, out in rec.outputs.items():
             series.add_control(rec.k, i, out.triggered, out.interval, out.fallback,
                                out.nu_ref, out.disturbance)

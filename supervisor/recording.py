@@ -36,14 +36,13 @@ import rerun.blueprint as rrb
 
 from leader.path import ReferencePath
 from ocean.plant import current_field
+from supervisor.colours import LEADER as LEADER_COLOUR
+from supervisor.colours import colour
 from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES, rotation
 from uuvsim.scenario import Scenario
 
 APP_ID = "uuv-formation"
 FLUSH_EVERY = 500
-_COLOURS = [(230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128)]
-_LEADER_COLOUR = (255, 225, 25)
 #: Length of the heading arrow in the 3D view (m).
 HEADING_ARROW_M = 2.5
 #: A current arrow is the drift of this many seconds (0.3 m/s: 6 m).
@@ -65,10 +64,6 @@ def _slice_grid(route: np.ndarray) -> tuple[np.ndarray, float]:
     axis = (np.arange(SLICE_CELLS) - (SLICE_CELLS - 1) / 2.0) * cell
     n, e = np.meshgrid(centre[0] + axis, centre[1] + axis)
     return np.column_stack([n.ravel(), e.ravel()]), cell
-
-
-def colour(i: int) -> tuple[int, int, int]:
-    return _COLOURS[(i - 1) % len(_COLOURS)]
 
 
 def blueprint(ids: tuple[int, ...], currents: bool = False) -> rrb.Blueprint:
@@ -126,9 +121,9 @@ class Recorder:
         path = ReferencePath(sc.leader)
         times = np.arange(0.0, sc.duration_s + 1e-9, 1.0)
         points = np.array([path.sample(t)[0][POSITION] for t in times])
-        rec.log("world/leader/path", rr.LineStrips3D([points], colors=[_LEADER_COLOUR],
+        rec.log("world/leader/path", rr.LineStrips3D([points], colors=[LEADER_COLOUR],
                                                      radii=[0.15]), static=True)
-        rec.log("world/leader", rr.Points3D.from_fields(colors=[_LEADER_COLOUR], radii=[0.8]),
+        rec.log("world/leader", rr.Points3D.from_fields(colors=[LEADER_COLOUR], radii=[0.8]),
                 static=True)
         for i in self.ids:
             c = colour(i)

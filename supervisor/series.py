@@ -12,8 +12,9 @@ its reference pose only), in step order and then follower order:
 - from the controller, when its command was applied (null otherwise): ``triggered``,
   ``interval`` (H*, steps), ``fallback``, ``nu_ref`` (``u_ref`` .. ``r_ref``) and the FESO
   estimate ``feso_*``;
-- ``packets_received`` (delivered into its inbox for this step), ``silent`` (no command of it
-  applied) and ``late`` (alive but past the deadline).
+- ``packets_received`` (delivered into its inbox for this step), ``received_from`` and
+  ``delay_steps`` (lists, in sender order: who sent each of them and its age in steps on
+  arrival), ``silent`` (no command of it applied) and ``late`` (alive but past the deadline).
 
 Both runners fill it from what they see (the processes: the plant, telemetry and channel
 messages), and the files are equal. Solve times are left out: they are the machine's, not the
@@ -45,7 +46,8 @@ class SeriesWriter:
         self._plant: list[tuple[int, int, list[float], bool, bool]] = []
         self._leader: list[tuple[int, np.ndarray]] = []
         self._control: dict[tuple[int, int], tuple[bool, int, bool, list[float]]] = {}
-        self._received: dict[tuple[int, int], int] = defaultdict(int)
+        #: (step, receiver) -> [(sender, delay in steps), ...] delivered into that inbox.
+        self._received: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
 
     def add_plant(self, k: int, eta0: np.ndarray, truth: dict, errors: dict[int, float],
                   silent=(), late=()) -> None:
@@ -63,10 +65,11 @@ class SeriesWriter:
         self._control[(k, i)] = (bool(triggered), int(interval), bool(fallback),
                                  [*map(float, nu_ref), *map(float, disturbance)])
 
-    def add_deliveries(self, k: int, receivers) -> None:
-        """The receivers of the packets delivered into the inboxes of step k."""
-        for i in receivers:
-            self._received[(k, i)] += 1
+    def add_deliveries(self, k: int, deliveries) -> None:
+        """The packets (codec.Delivery: sender, receiver, delay) delivered into the inboxes of
+        step k."""
+        for d in deliveries:
+            self._received[(k, int(d.receiver))].append((int(d.sender), int(d.delay)))
 
     def table(self) -> pa.Table:
         rows = sorted([(k, LEADER_ID, eta0) for k, eta0 in self._leader]
@@ -92,9 +95,13 @@ class SeriesWriter:
         for n, name in enumerate(_CONTROL):
             columns[name] = pa.array([c and c[3][n] for c in control], type=pa.float64())
         follower = ids != LEADER_ID
-        columns["packets_received"] = pa.array(
-            [self._received.get((int(k), int(i)), 0) if f else None
-             for k, i, f in zip(steps, ids, follower, strict=True)], type=pa.int64())
+        received = [sorted(self._received.get((int(k), int(i)), ())) if f else None
+                    for k, i, f in zip(steps, ids, follower, strict=True)]
+        columns["packets_received"] = pa.array([r if r is None else len(r) for r in received],
+                                               type=pa.int64())
+        for n, name in enumerate(("received_from", "delay_steps")):
+            columns[name] = pa.array([r if r is None else [d[n] for d in r] for r in received],
+                                     type=pa.list_(pa.int64()))
         for n, name in enumerate(("silent", "late")):
             columns[name] = pa.array(
                 [flags[(int(k), int(i))][n] if f else None

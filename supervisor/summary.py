@@ -24,6 +24,10 @@ SCHEMA = 1
 SETTLE_S = 30.0
 #: A follower has settled once its error stays below this (m; paper Fig. 10: "within 0.1 m").
 SETTLED_BELOW_M = 0.1
+#: The paper's error bounds after SETTLE_S (m): Simulation 1 (Fig. 10) and 2 (Fig. 15).
+PAPER_ERROR_BOUND_M = {"sim1": 0.1, "sim2": 0.07}
+#: The paper's Table 1: self-triggered broadcasts of UUV1..UUV6 in Simulation 2 (7500 steps).
+PAPER_TABLE1_BROADCASTS = (1674, 1638, 1650, 1623, 1642, 1645)
 
 
 class SummaryBuilder:

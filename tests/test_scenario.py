@@ -156,3 +156,57 @@ def test_bad_extends(tmp_path, text, message):
     with pytest.raises(scenario.ScenarioError, match=message) as err:
         scenario.load(str(path))
     assert str(path) in str(err.value)
+
+
+def test_set_lays_dotted_keys_over_the_file():
+    base = scenario.load("smoke")
+    assert base.controller.hbar != 3.0 and base.channel.loss == 0.0 and base.controller.feso.enabled
+    sc = scenario.load("smoke", {"controller.hbar": 3, "channel.loss": 0.1,
+                                 "controller.feso.enabled": False})
+    assert sc.controller.hbar == 3.0 and sc.channel.loss == 0.1 and not sc.controller.feso.enabled
+    assert sc.controller.h_max == base.controller.h_max
+
+
+@pytest.mark.parametrize(("settings", "message"), [
+    ({"controller.hbarr": 1}, "--set: controller.hbarr: unknown key"),
+    ({"controller.hbar": "two"}, "--set: controller.hbar: expected a number"),
+    ({"controller.hbar": 0.5}, "--set: controller.hbar: must be >= 1"),
+    ({"fleet.followers.id": 1}, "--set fleet.followers.id: fleet.followers is not a table"),
+    ({"controller..hbar": 1}, "not a dotted key"),
+])
+def test_set_errors_name_the_option_and_the_key(settings, message):
+    with pytest.raises(scenario.ScenarioError, match=message.replace(".", r"\.")):
+        scenario.load("smoke", settings)
+
+
+@pytest.mark.parametrize(("text", "key", "values"), [
+    ("controller.hbar=1.5,2,3", "controller.hbar", [1.5, 2, 3]),
+    ("controller.q1=[1,2,3,4,5],[1, 1, 1, 1, 1]", "controller.q1",
+     [[1, 2, 3, 4, 5], [1, 1, 1, 1, 1]]),
+    ("controller.solver=ipopt,\"gauss-newton\"", "controller.solver", ["ipopt", "gauss-newton"]),
+    ("plant.silent_thrust = hold", "plant.silent_thrust", ["hold"]),
+])
+def test_parse_setting(text, key, values):
+    assert scenario.parse_setting(text) == (key, values)
+
+
+@pytest.mark.parametrize("text", ["controller.hbar", "=2", "controller.hbar=", "a=1,,2"])
+def test_parse_setting_refuses_malformed_options(text):
+    with pytest.raises(scenario.ScenarioError, match="--set"):
+        scenario.parse_setting(text)
+
+
+@pytest.mark.parametrize("name", scenario.shipped())
+def test_a_run_scenario_json_loads_back_to_the_same_scenario(name, tmp_path):
+    sc = scenario.load(name)
+    assert scenario.load(str(scenario.write_json(sc, tmp_path / "scenario.json"))) == sc
+
+
+def test_a_broken_scenario_json_is_an_error(tmp_path):
+    bad = tmp_path / "scenario.json"
+    bad.write_text("{not json")
+    with pytest.raises(scenario.ScenarioError, match="not valid JSON"):
+        scenario.load(str(bad))
+    bad.write_text("[1, 2]")
+    with pytest.raises(scenario.ScenarioError, match="expected a JSON object"):
+        scenario.load(str(bad))

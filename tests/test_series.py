@@ -65,3 +65,18 @@ def test_processes_and_in_process_write_the_same_file(runs):
     assert a.equals(b)
     received = a.filter(pc.greater(a["follower"], 0))["packets_received"].to_pylist()
     assert sum(received) > 0
+
+
+def test_deliveries_name_their_sender_and_a_bounded_delay(runs):
+    from uuvsim import scenario
+
+    sc = scenario.load("smoke")
+    (_, table), _ = runs
+    rows = table.filter(pc.greater(table["follower"], 0)).to_pylist()
+    delays = [d for r in rows for d in r["delay_steps"]]
+    assert len(delays) == sum(r["packets_received"] for r in rows) > 0
+    assert sc.channel.min_delay <= min(delays) and max(delays) <= sc.channel.t_max
+    assert len(set(delays)) > 1                             # drawn, not one constant
+    for r in rows:
+        assert len(r["received_from"]) == r["packets_received"]
+        assert set(r["received_from"]) <= {0, *sc.neighbours(r["follower"])}

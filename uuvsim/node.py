@@ -42,7 +42,8 @@ def parser(role: str, description: str) -> argparse.ArgumentParser:
                    "e.g. tcp/127.0.0.1:7447")
     p.add_argument("--run", required=True, type=run_id_arg,
                    help="run id (key namespace)")
-    p.add_argument("--scenario", required=True, help="scenario name or TOML path")
+    p.add_argument("--scenario", required=True, help="scenario name, TOML path, or a run's "
+                   "scenario.json (what the supervisor passes: the scenario resolved)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="cut the scenario short (s)")
     p.add_argument("--solver", choices=scenario.SOLVERS,

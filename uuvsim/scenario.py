@@ -3,12 +3,15 @@
 Every parameter of a run lives in its scenario file, once. An unknown key, a value of the wrong
 type or a bad value raises :class:`ScenarioError`, whose message names the file, the key and the
 problem. ``load("sim2")`` finds a scenario shipped with the package; ``load("my/run.toml")`` a
-file of the user's.
+file of the user's; ``load(..., settings={"controller.hbar": 2.0})`` lays the command line's
+``--set KEY=VALUE`` over it. A run writes the scenario it ran, resolved, as ``scenario.json``
+(:func:`write_json`), which ``load`` reads back as it reads a TOML file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 import tomllib
@@ -697,7 +700,7 @@ def resolve(name_or_path: str, relative_to: Path | None = None) -> Path:
     path = Path(name_or_path)
     if relative_to is not None and not path.is_absolute():
         path = relative_to / path
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix in (".toml", ".json") or path.exists():
         if not path.is_file():
             raise ScenarioError(f"{name_or_path}: no such scenario file")
         return path
@@ -709,9 +712,17 @@ def resolve(name_or_path: str, relative_to: Path | None = None) -> Path:
 
 def _read(path: Path) -> dict:
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        if path.suffix == ".json":
+            table = json.loads(text)
+            if not isinstance(table, dict):
+                raise ScenarioError(f"{path}: expected a JSON object")
+            return table
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: not valid TOML: {err}") from None
+    except json.JSONDecodeError as err:
+        raise ScenarioError(f"{path}: not valid JSON: {err}") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: cannot read: {err}") from None
 
@@ -758,13 +769,99 @@ def _load_table(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict, dict]:
     return _merge(base, table, str(path), sources), sources
 
 
-def load(name_or_path: str) -> Scenario:
+def load(name_or_path: str, settings: dict[str, object] | None = None) -> Scenario:
     """Loads a shipped scenario by name, or a TOML file by path, with its ``extends`` chain:
     ``extends = "sim2"`` (a shipped name or a path) takes that scenario and lays this file's
-    tables and keys over it (tables merge, arrays are replaced), then checks the result."""
+    tables and keys over it (tables merge, arrays are replaced), then checks the result.
+
+    ``settings``: dotted keys and values laid over the file last (``--set``), checked as if the
+    file had said them; an error names ``--set`` and the key."""
     path = resolve(name_or_path)
     table, sources = _load_table(path)
+    for key, value in (settings or {}).items():
+        _set(table, sources, key, value)
     return from_dict(table, str(path), sources)
+
+
+#: The source that ``--set`` values are named by in errors.
+SET_SOURCE = "--set"
+
+
+def _set(table: dict, sources: dict, key: str, value) -> None:
+    """``table[a][b][c] = value`` for the dotted key ``a.b.c``."""
+    parts = key.split(".")
+    if not all(parts):
+        raise ScenarioError(f"{SET_SOURCE} {key}: not a dotted key (like controller.hbar)")
+    where = table
+    for n, part in enumerate(parts[:-1]):
+        where = where.setdefault(part, {})
+        if not isinstance(where, dict):
+            inner = ".".join(parts[:n + 1])
+            raise ScenarioError(f"{SET_SOURCE} {key}: {inner} is not a table (an array of "
+                                f"tables or a value: edit the scenario file instead)")
+    where[parts[-1]] = value
+    for known in [k for k in sources if k[:len(parts)] == tuple(parts)]:
+        del sources[known]
+    sources[tuple(parts)] = SET_SOURCE
+
+
+def parse_setting(text: str) -> tuple[str, list]:
+    """``KEY=V1,V2,...`` (``--set``): the key and its values, each a TOML value (``2``,
+    ``1.5``, ``true``, ``[1, 2]``, ``"ipopt"``) or else a bare string (``ipopt``)."""
+    key, eq, values = text.partition("=")
+    key = key.strip()
+    if not eq or not key:
+        raise ScenarioError(f"{SET_SOURCE} {text!r}: expected KEY=VALUE[,VALUE...]")
+    items = _split_top_level(values)
+    if not items or any(not v.strip() for v in items):
+        raise ScenarioError(f"{SET_SOURCE} {text!r}: a value is empty")
+    return key, [_toml_value(v.strip()) for v in items]
+
+
+def _split_top_level(text: str) -> list[str]:
+    """Splits at the commas outside brackets and quotes."""
+    items, depth, quote, start = [], 0, None, 0
+    for n, ch in enumerate(text):
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append(text[start:n])
+            start = n + 1
+    items.append(text[start:])
+    return items
+
+
+def _toml_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def to_dict(scenario: Scenario) -> dict:
+    """The scenario as plain tables (what ``from_dict`` takes back); unset options left out."""
+    def clean(value):
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items() if v is not None}
+        if isinstance(value, list | tuple):
+            return [clean(v) for v in value]
+        return value
+    return clean(dataclasses.asdict(scenario))
+
+
+def write_json(scenario: Scenario, path: Path) -> Path:
+    """Writes the resolved scenario (every value, no ``extends``) as JSON: ``load`` reads it."""
+    path = Path(path)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(to_dict(scenario), indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
 
 
 #: Keys of a summary's fault entry that are not the scenario's (``[[faults]]``).
