@@ -133,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("report", help="paper-style figures and Table 1 of a run folder (see "
                                   "--help)", add_help=False)
+    sub.add_parser("margin", help="the spread of the outer solvers' costs, and the margin of "
+                                  "rule (20) it gives (see --help)", add_help=False)
     sub.add_parser("sweep", help="a grid of scenario parameters and seeds, in parallel (see "
                                  "--help)", add_help=False)
     return p
@@ -298,6 +300,11 @@ def main(argv=None) -> None:
         from supervisor import report
 
         report.main(argv[1:])
+        return
+    if argv[:1] == ["margin"]:
+        from supervisor import margin
+
+        margin.main(argv[1:])
         return
     if argv[:1] == ["sweep"]:
         from supervisor import sweep

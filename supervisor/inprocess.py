@@ -46,13 +46,18 @@ class StepRecord:
 
 
 def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
-        stop: Callable[[], bool] | None = None) -> dict:
-    """Runs ``scenario`` to the end (or until ``stop()``) and returns its summary."""
+        stop: Callable[[], bool] | None = None,
+        controllers: dict[int, DrmpcController] | None = None) -> dict:
+    """Runs ``scenario`` to the end (or until ``stop()``) and returns its summary.
+
+    ``controllers``: a dict to fill with the run's controllers, for a diagnostic that looks at
+    them afterwards (supervisor.margin)."""
     start = time.perf_counter()
     plant = FleetPlant(scenario)
     channel = AcousticChannel(scenario)
     path = ReferencePath(scenario.leader)
-    controllers = {i: DrmpcController(scenario, i) for i in scenario.follower_ids}
+    controllers = {} if controllers is None else controllers
+    controllers.update({i: DrmpcController(scenario, i) for i in scenario.follower_ids})
     fleet = _Fleet(set(scenario.follower_ids))
     faults = _faults_by_step(scenario)
     summary = SummaryBuilder(scenario, "in-process")

@@ -89,7 +89,7 @@ class Collector:
             return
         self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms))
         self.series.add_control(k, i, t.triggered, t.interval, t.fallback, t.nu_ref,
-                                t.disturbance)
+                                t.disturbance, t.costs)
         if self.recorder is not None:
             self.recorder.add_telemetry(k, i, t.triggered, t.interval, t.nu_ref, t.disturbance)
 
@@ -204,7 +204,7 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
         series.add_deliveries(rec.k, rec.deliveries)
         for i, out in rec.outputs.items():
             series.add_control(rec.k, i, out.triggered, out.interval, out.fallback,
-                               out.nu_ref, out.disturbance)
+                               out.nu_ref, out.disturbance, out.costs)
             broadcasts[i] += int(out.triggered)
             if recorder is not None:
                 recorder.add_telemetry(rec.k, i, out.triggered, out.interval, out.nu_ref,

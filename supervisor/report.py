@@ -46,6 +46,9 @@ FIGURES = (
     ("disturbance", "The FESO's estimate (solid) against the true lumped disturbance the "
                     "nominal model misses (dashed), per degree of freedom."),
     ("delays", "Delays of the packets the channel delivered (steps), against T_max."),
+    ("trigger_margin", "Rule (20) after 30 s: V^{H_max} - V^1 and V^{H*} - V^1 at every trigger "
+                       "(symmetric log scale), against the margin under which a cost counts as "
+                       "not above V^1 (trigger_tolerance_*)."),
 )
 FORMATS = ("png", "svg")
 #: Figure width (in) and the height of one row of subplots (in); PNG resolution.
@@ -280,10 +283,71 @@ def fig_delays(run: Run):
     return fig
 
 
+def margin_stats(run: Run) -> dict:
+    """Rule (20) at the triggers after SETTLE_S, over the fleet: the gaps and the decisions the
+    margin made (an H* whose V^{H*} is above V^1, accepted only because it is within it)."""
+    c = run.scenario.controller
+    settle = run.t >= summary_mod.SETTLE_S - 1e-9
+    v1, chosen, hmax = [], [], []
+    for i in run.ids:
+        hit = np.array([bool(v) for v in run.rows[i]["triggered"]]) & settle
+        v1.append(run.floats(i, "cost_v1")[hit])
+        chosen.append(run.floats(i, "cost_chosen")[hit])
+        hmax.append(run.floats(i, "cost_hmax")[hit])
+    v1, chosen, hmax = (np.concatenate(x) if x else np.zeros(0) for x in (v1, chosen, hmax))
+    margin = c.trigger_tolerance_abs + c.trigger_tolerance_rel * np.abs(v1)
+    gap_chosen, gap_hmax = chosen - v1, hmax - v1
+    solved = np.isfinite(gap_hmax)
+    return {"triggers": int(v1.size), "v1": v1, "gap_chosen": gap_chosen,
+            "gap_hmax": gap_hmax[solved], "margin": margin,
+            "inside_margin": int(np.sum((gap_chosen > 0) & (gap_chosen <= margin))),
+            "hmax_rejected": int(np.sum(gap_hmax[solved] > margin[solved]))}
+
+
+def fig_trigger_margin(run: Run):
+    fig, axes = _figure(1)
+    ax = axes[0, 0]
+    m = margin_stats(run)
+    if m["triggers"]:
+        scale = float(np.median(np.abs(m["gap_hmax"]))) if m["gap_hmax"].size else 1e-6
+        ax.set_xscale("symlog", linthresh=max(scale / 10, 1e-12))
+        data = [d for d in (m["gap_hmax"], m["gap_chosen"]) if d.size]
+        lo, hi = min(d.min() for d in data), max(d.max() for d in data)
+        edges = _symlog_edges(lo, hi, max(scale / 10, 1e-12))
+        ax.hist(m["gap_hmax"], bins=edges, color=(0.3, 0.5, 0.8), alpha=0.7,
+                label=r"$V^{H_\max} - V^1$")
+        ax.hist(m["gap_chosen"], bins=edges, histtype="step", color="k", lw=1.2,
+                label=r"$V^{H^*} - V^1$ (the variant kept)")
+        margin = float(np.median(m["margin"]))
+        ax.axvline(margin, color=(0.8, 0.2, 0.2), ls="--",
+                   label=f"margin (median over triggers) {margin:.1e}")
+        ax.axvline(0.0, color="0.5", lw=0.8)
+    ax.set_xlabel("cost difference")
+    ax.set_ylabel("triggers")
+    ax.legend(loc="upper right", fontsize="small")
+    ax.set_title(f"Rule (20) after {summary_mod.SETTLE_S:g} s: {m['triggers']} triggers, "
+                 f"{m['inside_margin']} decided inside the margin, H_max rejected "
+                 f"{m['hmax_rejected']} times")
+    return fig
+
+
+def _symlog_edges(lo: float, hi: float, linthresh: float, per_decade: int = 6) -> np.ndarray:
+    """Histogram edges even on a symmetric log axis, covering [lo, hi]."""
+    def side(top: float) -> np.ndarray:
+        if top <= linthresh:
+            return np.zeros(0)
+        n = max(1, int(np.ceil(np.log10(top / linthresh) * per_decade)))
+        return np.logspace(np.log10(linthresh), np.log10(top) + 1e-9, n + 1)
+    neg, pos = side(-lo if lo < 0 else 0.0), side(hi if hi > 0 else 0.0)
+    inner = np.linspace(-linthresh, linthresh, 5)
+    return np.unique(np.concatenate([-neg[::-1], inner, pos]))
+
+
 _MAKERS = {"trajectories": fig_trajectories, "position": fig_position,
            "attitude": fig_attitude, "error": fig_error, "triggers": fig_triggers,
            "broadcasts": fig_broadcasts, "thrust": fig_thrust,
-           "disturbance": fig_disturbance, "delays": fig_delays}
+           "disturbance": fig_disturbance, "delays": fig_delays,
+           "trigger_margin": fig_trigger_margin}
 
 
 def _fmt(value, spec: str) -> str:
@@ -333,11 +397,27 @@ def markdown(run: Run) -> str:
         "",
         *table,
         "",
+        _margin_text(run),
+        "",
     ]
     for stem, caption in FIGURES:
         title = stem.capitalize()
         lines += [f"## {title}", "", caption, "", f"![{title}]({stem}.png)", ""]
     return "\n".join(lines)
+
+
+def _margin_text(run: Run) -> str:
+    m = margin_stats(run)
+    if not m["triggers"]:
+        return f"Rule (20): no triggers after {summary_mod.SETTLE_S:g} s."
+    q = np.percentile(m["gap_hmax"], [10, 50, 90]) if m["gap_hmax"].size else [np.nan] * 3
+    c = run.scenario.controller
+    return (f"Rule (20) after {summary_mod.SETTLE_S:g} s: {m['triggers']} triggers; V^1 median "
+            f"{np.median(m['v1']):.2e}; V^{{H_max}} - V^1 at the 10/50/90th percentiles "
+            f"{q[0]:.2e} / {q[1]:.2e} / {q[2]:.2e}; margin abs {c.trigger_tolerance_abs:g} + "
+            f"rel {c.trigger_tolerance_rel:g} |V^1|; H* accepted only inside the margin "
+            f"{m['inside_margin']} times ({100 * m['inside_margin'] / m['triggers']:.1f} %), "
+            f"H_max rejected {m['hmax_rejected']} times.")
 
 
 def write(run: Run, out: Path | None = None) -> list[Path]:

@@ -9,6 +9,8 @@ Runs with the in-process reference runner (the same cores as the processes), two
   auxiliary law, and with open-loop instead of held intervals;
 - ``sim2-current``, ``current-no-feso``: sim2 in an ocean current (0.3 m/s Gauss-Markov and an
   eddy), with and without the observer's compensation;
+- ``aux-newtons``, ``sim1-aux-newtons``: sim2 and sim1 with the auxiliary law's R2 read on
+  newtons (``controller.auxiliary_weight``) instead of on tau / tau_max;
 - ``speed``: sim2 through ``supervisor up`` (processes) against in-process, in one session.
 
 It prints one table and writes ``reproduce.json`` in ``--out``. It takes about 6 minutes on two
@@ -30,19 +32,23 @@ from pathlib import Path
 import numpy as np
 
 from supervisor import inprocess
+from supervisor.summary import SETTLE_S
 from uuvsim import node
 from uuvsim import scenario as scenario_mod
 from uuvsim.scenario import Scenario
 
 CASES = ("sim1", "sim2", "periodic", "no-feso", "no-aux", "open-loop", "sim2-current",
-         "current-no-feso")
+         "current-no-feso", "aux-newtons", "sim1-aux-newtons")
+#: A thrust component counts as saturated within this share of tau_max.
+SATURATED_WITHIN = 1e-6
 
 
 def variant(case: str) -> Scenario:
     """The scenario of one case."""
     if case in ("sim1", "sim2-current"):
         return scenario_mod.load(case)
-    base = scenario_mod.load("sim2-current" if case == "current-no-feso" else "sim2")
+    base = scenario_mod.load({"current-no-feso": "sim2-current",
+                              "sim1-aux-newtons": "sim1"}.get(case, "sim2"))
     c = base.controller
     no_feso = {"feso": dataclasses.replace(c.feso, enabled=False)}
     changes = {
@@ -52,6 +58,8 @@ def variant(case: str) -> Scenario:
         "no-aux": {"auxiliary_law": False},
         "open-loop": {"interval": "open-loop"},
         "current-no-feso": no_feso,
+        "aux-newtons": {"auxiliary_weight": "newtons"},
+        "sim1-aux-newtons": {"auxiliary_weight": "newtons"},
     }[case]
     return dataclasses.replace(base, controller=dataclasses.replace(c, **changes))
 
@@ -61,12 +69,20 @@ def run_case(case: str, duration_s: float | None) -> dict:
     if duration_s is not None:
         sc = scenario_mod.with_overrides(sc, duration_s=min(duration_s, sc.duration_s))
     outer_ms, inner_ms = [], []
+    # follower-steps with a thrust component at its bound, and all of them: whole run, t >= 30 s
+    saturated = {"all": [0, 0], "after_30s": [0, 0]}
+    tau_max = np.asarray(sc.controller.tau_max) * (1.0 - SATURATED_WITHIN)
+    settle_step = int(round(SETTLE_S / sc.dt_s))
 
     def on_step(rec: inprocess.StepRecord) -> None:
         for out in rec.outputs.values():
             if out.triggered:
                 outer_ms.append(out.solve_ms[0])
             inner_ms.append(out.solve_ms[1])
+            hit = int(np.any(np.abs(out.tau) >= tau_max))
+            for part in ("all", "after_30s") if rec.k >= settle_step else ("all",):
+                saturated[part][0] += hit
+                saturated[part][1] += 1
 
     summary = inprocess.run(sc, on_step)
 
@@ -75,7 +91,9 @@ def run_case(case: str, duration_s: float | None) -> dict:
                 "n": len(xs)} if xs else None
 
     return {"case": case, "summary": summary, "outer_ms": stats(outer_ms),
-            "inner_ms": stats(inner_ms)}
+            "inner_ms": stats(inner_ms),
+            "saturated_share": {k: n / total if total else None
+                                for k, (n, total) in saturated.items()}}
 
 
 def speed(out: Path, duration_s: float | None) -> dict:
@@ -101,6 +119,10 @@ def _num(value, width: int, digits: int) -> str:
     return "-".rjust(width) if value is None else f"{value:>{width}.{digits}f}"
 
 
+def _pct(share: float | None) -> str:
+    return "-" if share is None else f"{100 * share:.2f} %"
+
+
 def table(results: list[dict]) -> str:
     lines = [f"{'case':15} {'UUV':>3} {'broadcasts':>10} {'max err>=30s':>12} "
              f"{'rms err>=30s':>12} {'settled s':>9} {'fallbacks':>9}"]
@@ -114,7 +136,9 @@ def table(results: list[dict]) -> str:
             lines.append(f"{r['case']:15} solve ms: outer per trigger (all H) median "
                          f"{r['outer_ms']['median']:.2f} p95 {r['outer_ms']['p95']:.2f}; "
                          f"inner median {r['inner_ms']['median']:.2f} "
-                         f"p95 {r['inner_ms']['p95']:.2f}; wall {r['summary']['wall_time_s']} s")
+                         f"p95 {r['inner_ms']['p95']:.2f}; wall {r['summary']['wall_time_s']} s; "
+                         f"thrust saturated in {_pct(r['saturated_share']['all'])} of steps, "
+                         f"{_pct(r['saturated_share']['after_30s'])} after 30 s")
     return "\n".join(lines)
 
 

@@ -11,7 +11,8 @@ its reference pose only), in step order and then follower order:
   as the nominal model sees it (what the FESO should estimate, N and N m);
 - from the controller, when its command was applied (null otherwise): ``triggered``,
   ``interval`` (H*, steps), ``fallback``, ``nu_ref`` (``u_ref`` .. ``r_ref``) and the FESO
-  estimate ``feso_*``;
+  estimate ``feso_*``; at a trigger, the costs rule (20) compared: ``cost_v1`` (V^1),
+  ``cost_chosen`` (V^{H*}) and ``cost_hmax`` (V^{H_max}; null when the search did not solve it);
 - ``packets_received`` (delivered into its inbox for this step), ``received_from`` and
   ``delay_steps`` (lists, in sender order: who sent each of them and its age in steps on
   arrival), ``silent`` (no command of it applied) and ``late`` (alive but past the deadline).
@@ -23,6 +24,7 @@ run's (they are in ``summary.json``).
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from pathlib import Path
 
@@ -35,7 +37,8 @@ from uuvsim.scenario import LEADER_ID, Scenario
 
 _FLOATS = ([*ETA_NAMES, *NU_NAMES, *TAU_NAMES, "error_m", "current_n", "current_e",
             "current_d"] + [f"disturbance_{n}" for n in TAU_NAMES])
-_CONTROL = [f"{n}_ref" for n in NU_NAMES] + [f"feso_{n}" for n in TAU_NAMES]
+_CONTROL = ([f"{n}_ref" for n in NU_NAMES] + [f"feso_{n}" for n in TAU_NAMES]
+            + ["cost_v1", "cost_chosen", "cost_hmax"])
 
 
 class SeriesWriter:
@@ -60,10 +63,12 @@ class SeriesWriter:
             self._plant.append((k, i, values, i in silent, i in late))
 
     def add_control(self, k: int, i: int, triggered: bool, interval: int, fallback: bool,
-                    nu_ref, disturbance) -> None:
-        """What follower i's controller did at step k (only for a command that was applied)."""
+                    nu_ref, disturbance, costs) -> None:
+        """What follower i's controller did at step k (only for a command that was applied);
+        ``costs``: [V^1, V^{H*}, V^{H_max}], NaN where not solved."""
         self._control[(k, i)] = (bool(triggered), int(interval), bool(fallback),
-                                 [*map(float, nu_ref), *map(float, disturbance)])
+                                 [*map(float, nu_ref), *map(float, disturbance),
+                                  *(None if math.isnan(c) else float(c) for c in costs)])
 
     def add_deliveries(self, k: int, deliveries) -> None:
         """The packets (codec.Delivery: sender, receiver, delay) delivered into the inboxes of

@@ -1,7 +1,9 @@
 """The run summary (docs/architecture.md section 1): one builder shared by both runners.
 
 The formation error of follower i at step k is ||p_i - p_0 - Delta_i|| (m): true plant position
-against the leader's reference position and the position part of Delta_i (paper eq. 3).
+against the leader's reference position and the position part of Delta_i (paper eq. 3). The
+full error of eq. 3, ||eta_i - eta_0 - Delta_i|| over x, y, z (m) and theta, psi (rad, each
+angle difference wrapped into [-pi, pi)), is reported beside it as ``*_eta_error_*``.
 ``trajectory_sha256`` hashes the float64 bytes of every follower's true eta at every step, in
 step order and then follower-id order, so two runs compare bit for bit.
 """
@@ -40,6 +42,10 @@ class SummaryBuilder:
         self._sq = {i: 0.0 for i in self.ids}
         self._n = {i: 0 for i in self.ids}
         self._max = {i: 0.0 for i in self.ids}
+        self._eta_sq = {i: 0.0 for i in self.ids}
+        self._eta_max = {i: 0.0 for i in self.ids}
+        self._offsets = {i: np.asarray(scenario.follower(i).offset, dtype=float)
+                         for i in self.ids}
         self._last_unsettled = {i: -1 for i in self.ids}
         self._final = {i: None for i in self.ids}
         self._current_sum = {i: 0.0 for i in self.ids}
@@ -86,17 +92,20 @@ class SummaryBuilder:
         for i in self.ids:
             eta = np.ascontiguousarray(etas[i], dtype="<f8")
             self._hash.update(eta.tobytes())
-            offset = np.asarray(self.scenario.follower(i).offset)
-            err = float(np.linalg.norm(eta[model.POSITION] - eta0[model.POSITION]
-                                       - offset[model.POSITION]))
+            full = eta - eta0 - self._offsets[i]                      # eq. 3
+            full[model.ANGLES] = (full[model.ANGLES] + math.pi) % (2 * math.pi) - math.pi
+            err = float(np.linalg.norm(full[model.POSITION]))
             errors[i] = err
             self._final[i] = err
             if err >= SETTLED_BELOW_M:
                 self._last_unsettled[i] = k
             if settled:
+                eta_err = float(np.linalg.norm(full))
                 self._sq[i] += err * err
                 self._n[i] += 1
                 self._max[i] = max(self._max[i], err)
+                self._eta_sq[i] += eta_err * eta_err
+                self._eta_max[i] = max(self._eta_max[i], eta_err)
         self.steps = k + 1
         return errors
 
@@ -133,6 +142,8 @@ class SummaryBuilder:
                 "broadcasts": self.broadcasts[i],
                 "max_error_after_30s_m": self._max[i] if n else None,
                 "rms_error_after_30s_m": math.sqrt(self._sq[i] / n) if n else None,
+                "max_eta_error_after_30s": self._eta_max[i] if n else None,
+                "rms_eta_error_after_30s": math.sqrt(self._eta_sq[i] / n) if n else None,
                 "settle_time_s": round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6),
                 "final_error_m": self._final[i],
                 "solver_fallbacks": self.fallbacks[i],

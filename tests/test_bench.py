@@ -37,3 +37,22 @@ def test_bench_refuses_a_used_folder(tmp_path):
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "not empty" in done.stderr
     assert (tmp_path / "keep.txt").read_text() == "data"
+
+
+def test_reproduce_runs_its_cases_and_writes_their_numbers(tmp_path):
+    """``supervisor reproduce``, cut to 3 s per case: the table and reproduce.json."""
+    out = tmp_path / "reproduce"
+    done = subprocess.run([sys.executable, "-m", "supervisor", "reproduce", "--cases",
+                           "sim1,no-aux", "--duration", "3", "--jobs", "2", "--out", str(out)],
+                          capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads((out / "reproduce.json").read_text())
+    assert [c["case"] for c in report["cases"]] == ["sim1", "no-aux"]
+    for c in report["cases"]:
+        assert c["summary"]["steps"] == 15 and len(c["summary"]["followers"]) == 6
+        assert 0.0 <= c["saturated_share"]["all"] <= 1.0
+        assert c["saturated_share"]["after_30s"] is None      # a 3 s run has no "after 30 s"
+    assert "thrust saturated" in done.stdout and done.stdout.count("no-aux ") >= 6
+    bad = subprocess.run([sys.executable, "-m", "supervisor", "reproduce", "--cases", "sim9",
+                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unknown cases ['sim9']" in bad.stderr

@@ -1,6 +1,7 @@
 """The wire codec: every kind round-trips exactly; anything else raises CodecError only."""
 
 import contextlib
+import dataclasses
 
 import msgpack
 import numpy as np
@@ -23,7 +24,7 @@ EXAMPLES = [
     codec.Clock(t_s=12.4),
     codec.Telemetry(triggered=True, interval=3, fallback=False, tau=rng.normal(size=5),
                     nu_ref=rng.normal(size=5), disturbance=rng.normal(size=5),
-                    solve_ms=np.array([4.2, 0.3])),
+                    solve_ms=np.array([4.2, 0.3]), costs=np.array([5e-4, 6e-4, np.nan])),
     codec.PlantTruth(ids=(1, 2), eta=rng.normal(size=(2, 5)), nu=rng.normal(size=(2, 5)),
                      tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
                      current=rng.normal(size=(2, 3)),
@@ -44,13 +45,13 @@ def test_round_trip(body):
     raw = codec.encode("vehicle", 3, 17, body)
     message = codec.decode(raw)
     assert (message.role, message.id, message.step) == ("vehicle", 3, 17)
-    assert codec.equal(message.body, body)
+    assert _equal(message.body, body)
     assert codec.decode(raw, expect=type(body)).kind == body.KIND
 
 
 def test_equal_sees_a_difference():
     other = codec.Command(tau=EXAMPLES[1].tau + 1e-12)
-    assert not codec.equal(EXAMPLES[1], other)
+    assert not _equal(EXAMPLES[1], other)
 
 
 def _payload(**changes):
@@ -121,3 +122,16 @@ def test_random_maps_raise_only_codec_errors(table, kind):
     table = {"v": 1, "kind": kind, "role": "vehicle", "id": 1, "step": 0, **table}
     with contextlib.suppress(codec.CodecError):
         codec.decode(msgpack.packb(table, use_bin_type=True))
+
+
+def _equal(a, b) -> bool:
+    """Deep equality of two bodies, arrays compared exactly (NaN equal to NaN where both are)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+    if dataclasses.is_dataclass(a):
+        return all(_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, tuple):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    return a == b

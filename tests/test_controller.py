@@ -1,6 +1,7 @@
 """The DRMPC step: triggers, broadcasts, fall-backs."""
 
 import numpy as np
+import pytest
 
 from leader.path import ReferencePath, leader_packet
 from vehicle import outer
@@ -66,3 +67,24 @@ def test_in_own_frame():
     nu_j = np.array([[0.5, 0, 0, 0, 0]])
     np.testing.assert_allclose(in_own_frame(eta_j, nu_j, eta_i)[0], [-0.5, 0, 0, 0, 0],
                                atol=1e-12)
+
+
+def test_the_tube_resets_when_the_nominal_velocity_drifts_too_far(smoke):
+    """The inner QP runs from nu_bar, reset to the measurement beyond TUBE_RESET (m/s, rad/s)
+    and kept within it."""
+    from vehicle import controller as ctl
+
+    eta, nu = np.array([0.0, 50.0, 0.0, 0.0, 0.0]), np.zeros(5)
+    for offset, reset in ((ctl.TUBE_RESET + 0.1, True), (ctl.TUBE_RESET - 0.1, False)):
+        c = ctl.DrmpcController(smoke, 1)
+        c.step(0, eta, nu, [])
+        c.nu_bar = nu + np.array([offset, 0, 0, 0, 0])
+        seen = []
+
+        def spy(nu_bar, *args, solve=c.inner.solve, seen=seen):
+            seen.append(nu_bar.copy())
+            return solve(nu_bar, *args)
+
+        c.inner.solve = spy
+        c.step(1, eta, nu, [])
+        assert seen[0][0] == pytest.approx(0.0 if reset else offset), (offset, reset)

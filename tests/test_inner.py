@@ -21,6 +21,36 @@ def test_auxiliary_law_stabilises_the_error_model(smoke):
     assert np.abs(np.linalg.eigvals(a - b @ kappa)).max() < 0.5
 
 
+def test_the_gain_at_rest_stabilises_the_whole_velocity_box(smoke):
+    """Why kappa is not relinearised at nu_bar: A(nu) - B kappa stays stable everywhere in the
+    nu_max box (5 points per axis), while A(nu) alone does not."""
+    import itertools
+
+    c = smoke.controller
+    a, b, _ = model.linearised_nu(np.zeros(5), model.NOMINAL, smoke.dt_s)
+    kappa = inner.auxiliary_gain(a, b, c)
+    closed, open_ = [], []
+    for nu in itertools.product(*[np.linspace(-m, m, 5) for m in c.nu_max]):
+        a_nu, b_nu, _ = model.linearised_nu(np.array(nu), model.NOMINAL, smoke.dt_s)
+        closed.append(np.abs(np.linalg.eigvals(a_nu - b_nu @ kappa)).max())
+        open_.append(np.abs(np.linalg.eigvals(a_nu)).max())
+    assert max(closed) < 0.5
+    assert max(open_) > 1.0                    # the box holds linearisations that need kappa
+
+
+def test_the_two_readings_of_the_auxiliary_weight(smoke):
+    import dataclasses
+
+    a, b, _ = model.linearised_nu(np.zeros(5), model.NOMINAL, smoke.dt_s)
+    normalised = inner.auxiliary_gain(a, b, smoke.controller)
+    newtons = inner.auxiliary_gain(
+        a, b, dataclasses.replace(smoke.controller, auxiliary_weight="newtons"))
+    # R2 on newtons is R2 / tau_max^2 times tau_max^2 heavier: a far softer gain
+    assert np.diag(normalised)[0] > 900 and 5 < np.diag(newtons)[0] < 8
+    eig = np.sort(np.abs(np.linalg.eigvals(a - b @ newtons)))
+    assert eig[0] > 0.7 and eig[-1] < 0.95
+
+
 def test_qp_tracks_and_respects_bounds(smoke):
     c = smoke.controller
     qp = inner.InnerRmpc(c, model.NOMINAL, smoke.dt_s, 0)

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from supervisor import inprocess
@@ -59,3 +60,23 @@ def test_runs_are_pure_functions_of_scenario_and_seed(smoke):
     b = inprocess.run(short)["trajectory_sha256"]
     c = inprocess.run(scenario.with_overrides(short, seed=1))["trajectory_sha256"]
     assert a == b != c
+
+
+@pytest.mark.parametrize("policy", ["zero", "hold"])
+def test_a_killed_vehicle_gets_the_silent_thrust_policy(smoke, policy):
+    """plant.silent_thrust: after a kill the plant's thrust is zero, or the last command held."""
+    sc = scenario.load("smoke", {"plant.silent_thrust": policy,
+                                 "duration_s": 8.0})
+    sc = scenario.with_faults(sc, [{"at_s": 5.0, "action": "kill", "target": 2}], "test")
+    kill_step = int(round(5.0 / sc.dt_s))
+    taus = {}
+
+    def on_step(rec):
+        taus[rec.k] = rec.truth[2][2].copy()         # the thrust applied over step k
+
+    inprocess.run(sc, on_step)
+    last = taus[kill_step - 1]
+    assert np.abs(last).max() > 1.0                     # it was pushing when it died
+    for k in range(kill_step, sc.steps):
+        expected = last if policy == "hold" else np.zeros(5)
+        np.testing.assert_array_equal(taus[k], expected)

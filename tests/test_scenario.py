@@ -158,6 +158,11 @@ def test_bad_extends(tmp_path, text, message):
     assert str(path) in str(err.value)
 
 
+def test_a_zero_delay_is_refused_with_its_reason():
+    with pytest.raises(scenario.ScenarioError, match="channel.min_delay: 0 is not supported"):
+        scenario.load("smoke", {"channel.min_delay": 0})
+
+
 def test_set_lays_dotted_keys_over_the_file():
     base = scenario.load("smoke")
     assert base.controller.hbar != 3.0 and base.channel.loss == 0.0 and base.controller.feso.enabled

@@ -110,7 +110,8 @@ class Telemetry:
     current H; ``fallback``: the outer or inner solver failed and the shifted previous solution
     was used; ``tau``: commanded thrust; ``nu_ref``: the outer loop's velocity reference;
     ``disturbance``: the FESO estimate as a body force (N, N m); ``solve_ms``: outer and inner
-    solve times.
+    solve times; ``costs``: at a trigger, [V^1, V^{H*}, V^{H_max}] of rule (20) (NaN: not
+    solved, or not a trigger; inf: a failed solve).
     """
 
     KIND: typing.ClassVar[str] = "telemetry"
@@ -121,6 +122,7 @@ class Telemetry:
     nu_ref: np.ndarray = _array(5)
     disturbance: np.ndarray = _array(5)
     solve_ms: np.ndarray = _array(2)
+    costs: np.ndarray = _array(3, finite=False)
 
 
 @dataclass(frozen=True)
@@ -366,15 +368,3 @@ def decode(raw: bytes, expect: type | None = None) -> Message:
     body = _unpack_fields(cls, table, kind, _ENVELOPE)
     return Message(role=role, id=sender, step=step, body=body)
 
-
-def equal(a, b) -> bool:
-    """Deep equality of two bodies, comparing arrays exactly (for tests and checks)."""
-    if type(a) is not type(b):
-        return False
-    if isinstance(a, np.ndarray):
-        return a.shape == b.shape and bool(np.array_equal(a, b))
-    if dataclasses.is_dataclass(a):
-        return all(equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
-    if isinstance(a, tuple):
-        return len(a) == len(b) and all(equal(x, y) for x, y in zip(a, b, strict=True))
-    return a == b

@@ -40,6 +40,8 @@ X, Y, Z, THETA, PSI = range(DOF)
 U, V, W, Q, R = range(DOF)
 #: Indices of the position part of eta (used for the formation error, paper eq. 3).
 POSITION = slice(0, 3)
+#: The attitude part of eta: theta, psi (rad).
+ANGLES = slice(3, 5)
 
 
 @dataclass(frozen=True)

@@ -96,6 +96,10 @@ class ControllerConfig:
     trigger_tolerance_abs: float
     trigger_tolerance_rel: float
     auxiliary_law: bool = True
+    #: R of the auxiliary law's Riccati equation (eq. 23): "normalised", R2 on tau / tau_max
+    #: (R = R2 / tau_max^2, as the inner QP weighs thrust), or "newtons", R2 on the force itself
+    #: (the paper's R2 read literally). README "Choices" has both measured.
+    auxiliary_weight: Literal["normalised", "newtons"] = "normalised"
     #: Outer NMPC solver: Gauss-Newton SQP (ipopt where it does not converge), or ipopt alone
     #: (the exact reference). See vehicle.outer.
     solver: Solver = "gauss-newton"
@@ -154,6 +158,10 @@ class ChannelConfig:
 
     def check(self, where: str) -> None:
         _positive_int(self.t_max, f"{where}.t_max")
+        if self.min_delay == 0:
+            raise ScenarioError(f"{where}.min_delay: 0 is not supported: every controller "
+                                f"computes step k at the same time, so a packet sent at step k "
+                                f"is heard at step k + 1 at the earliest (README \"Choices\")")
         _positive_int(self.min_delay, f"{where}.min_delay")
         if self.min_delay > self.t_max:
             raise ScenarioError(f"{where}.min_delay: must not exceed t_max ({self.t_max})")

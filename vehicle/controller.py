@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,6 +50,9 @@ class StepOutput:
     nu_ref: np.ndarray
     disturbance: np.ndarray
     solve_ms: tuple[float, float]
+    #: At a trigger, the costs rule (20) compared: [V^1, V^{H*}, V^{H_max}] (NaN where a variant
+    #: was not solved: the search stops at the first H it accepts); all NaN at other steps.
+    costs: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
 
 class DrmpcController:
@@ -81,6 +84,8 @@ class DrmpcController:
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
         self.started = False
+        self.last_costs = np.full(3, np.nan)
+        self.last_problem = None
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
                          "outer_solves": 0, "outer_by_ipopt": 0}
 
@@ -141,6 +146,7 @@ class DrmpcController:
             self.feso.update(eta, self.tau_prev)
         self.table.receive(packets)
         packet, triggered, fallback = None, False, False
+        self.last_costs = np.full(3, np.nan)
         outer_ms = 0.0
         if k >= self.next_trigger:
             t0 = time.perf_counter()
@@ -155,7 +161,8 @@ class DrmpcController:
         self.tau_prev = tau
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
-                          disturbance=self._disturbance(), solve_ms=(outer_ms, inner_ms))
+                          disturbance=self._disturbance(), solve_ms=(outer_ms, inner_ms),
+                          costs=self.last_costs)
 
     def _disturbance(self) -> np.ndarray:
         if not self.config.feso.enabled:
@@ -183,6 +190,9 @@ class DrmpcController:
             return outer.choose_interval(costs, c.trigger_tolerance_abs,
                                          c.trigger_tolerance_rel) > 1
 
+        #: The problem of this trigger and the plan its start came from, for diagnostics
+        #: (supervisor.margin re-solves it).
+        self.last_problem = (eta.copy(), nu_prev.copy(), ref, nb_eta, plan)
         solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted)
         self.counters["outer_solves"] += len(solutions)
         self.counters["outer_by_ipopt"] += sum(
@@ -190,6 +200,9 @@ class DrmpcController:
         chosen = outer.choose_interval({h: s.cost for h, s in solutions.items()},
                                        c.trigger_tolerance_abs, c.trigger_tolerance_rel)
         best = solutions[chosen]
+        self.last_costs = np.array([solutions[1].cost, best.cost,
+                                    solutions[self.h_max].cost if self.h_max in solutions
+                                    else np.nan])
         fallback = not best.ok
         if fallback:
             self.counters["outer_fallbacks"] += 1

@@ -13,12 +13,20 @@ the FESO compensation), and nu_bar advances with the nominal model and tau_bar(0
 Choices (README "Choices"):
 
 - R2 weighs the thrust normalised by tau_max: the paper's R2 = 1e-3 on newtons would make 100 N
-  cost as much as a 0.3 m/s velocity error, and the loop would barely act.
+  of surge thrust cost as much as a 3.2 m/s surge velocity error (Q2_u = 1: 1e-3 x 100^2 =
+  3.2^2), and the QP would barely act.
 - Eq. 23 as printed is not a Riccati equation of any standard form (P = A A', a factor 2 on
   both quadratic terms). We solve the standard discrete algebraic Riccati equation of the
-  velocity error model e+ = A e + B u, P = Q2 + A'PA - A'PB (R + B'PB)^-1 B'PA with
-  R = diag(R2 / tau_max^2), and take kappa = (R + B'PB)^-1 B'PA, so that A - B kappa is
-  stable; it is the LQR ancillary law of tube MPC, which is what eqs. 24-26 describe.
+  velocity error model e+ = A e + B u, P = Q2 + A'PA - A'PB (R + B'PB)^-1 B'PA, and take
+  kappa = (R + B'PB)^-1 B'PA, so that A - B kappa is stable; it is the LQR ancillary law of
+  tube MPC, which is what eqs. 24-26 describe. R is R2 / tau_max^2 (``auxiliary_weight =
+  "normalised"``, the default: kappa_u ~ 996 N s/m, A - B kappa nearly deadbeat) or R2 on
+  newtons (``"newtons"``: kappa_u ~ 6.6 N s/m, eigenvalues 0.76-0.93); README "Choices" has
+  both measured on sim1 and sim2.
+- kappa is computed once, at nu = 0, not at the QP's nu_bar: over the whole nu_max box the
+  normalised gain keeps A(nu) - B kappa stable (spectral radius at most 0.38; A(nu) alone
+  reaches 1.11), so relinearising would cost a Riccati solve per step for no stability gained
+  (tests/test_inner.py checks the box).
 - The thrust bounds of the QP leave room for the compensation: tau_lo = -tau_max - comp,
   tau_hi = tau_max - comp.
 
@@ -54,7 +62,9 @@ def dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
 def auxiliary_gain(a: np.ndarray, b: np.ndarray, config: ControllerConfig) -> np.ndarray:
     """kappa of the auxiliary law tau = kappa e (see the module docstring for what we solve)."""
     q = np.diag(config.q2)
-    r = np.diag(np.asarray(config.r2) / np.asarray(config.tau_max) ** 2)
+    r2 = np.asarray(config.r2, dtype=float)
+    r = np.diag(r2 / np.asarray(config.tau_max) ** 2 if config.auxiliary_weight == "normalised"
+                else r2)
     p = dare(a, b, q, r)
     return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
 

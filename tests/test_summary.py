@@ -1,0 +1,37 @@
+"""The summary's formation errors: the position part and the full eta error of eq. 3."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from supervisor.summary import SETTLE_S, SummaryBuilder
+
+
+def test_the_full_eta_error_wraps_angles_and_the_position_error_ignores_them(smoke):
+    b = SummaryBuilder(smoke, "in-process")
+    k = int(round(SETTLE_S / smoke.dt_s))
+    eta0 = np.array([10.0, 20.0, 5.0, 0.1, 3.0])
+    etas = {}
+    for i in smoke.follower_ids:
+        eta = eta0 + np.asarray(smoke.follower(i).offset)
+        eta[:3] += [0.03, 0.0, -0.04]                  # 5 cm off in position
+        eta[4] += 2 * math.pi - 0.12                   # 0.12 rad off in yaw, one turn around
+        etas[i] = eta
+    errors = b.add_step(k, etas, eta0)
+    f = b.build(1.0)["followers"]
+    for i in smoke.follower_ids:
+        assert errors[i] == pytest.approx(0.05)
+        assert f[str(i)]["max_error_after_30s_m"] == pytest.approx(0.05)
+        assert f[str(i)]["max_eta_error_after_30s"] == pytest.approx(math.hypot(0.05, 0.12))
+        assert f[str(i)]["rms_eta_error_after_30s"] == pytest.approx(math.hypot(0.05, 0.12))
+
+
+def test_errors_before_30s_do_not_count(smoke):
+    b = SummaryBuilder(smoke, "in-process")
+    eta0 = np.zeros(5)
+    b.add_step(0, {i: eta0 + 1.0 for i in smoke.follower_ids}, eta0)
+    f = b.build(1.0)["followers"]
+    assert all(v["max_eta_error_after_30s"] is None for v in f.values())
