@@ -100,6 +100,10 @@ class ControllerConfig:
     #: (R = R2 / tau_max^2, as the inner QP weighs thrust), or "newtons", R2 on the force itself
     #: (the paper's R2 read literally). README "Choices" has both measured.
     auxiliary_weight: Literal["normalised", "newtons"] = "normalised"
+    #: eta(1 | t_k) of the outer prediction: from the free nu(0 | t_k) ("free", the paper's
+    #: eq. 17 as written) or from the velocity the vehicle has at t_k ("applied": the inner loop
+    #: acts on nu(k + 1) at the earliest, so nu(0 | t_k) is never applied). README "Choices".
+    first_move: Literal["free", "applied"] = "free"
     #: Outer NMPC solver: Gauss-Newton SQP (ipopt where it does not converge), or ipopt alone
     #: (the exact reference). See vehicle.outer.
     solver: Solver = "gauss-newton"

@@ -193,7 +193,8 @@ class DrmpcController:
         #: The problem of this trigger and the plan its start came from, for diagnostics
         #: (supervisor.margin re-solves it).
         self.last_problem = (eta.copy(), nu_prev.copy(), ref, nb_eta, plan)
-        solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted)
+        solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted,
+                                         nu_now=nu if c.first_move == "applied" else None)
         self.counters["outer_solves"] += len(solutions)
         self.counters["outer_by_ipopt"] += sum(
             self.outer.last_status.get(h) == outer.BY_IPOPT for h in solutions)

@@ -205,6 +205,9 @@ class OuterNmpc:
         active = ca.SX.sym("active", max(self.n_nb, 1))
         weights = ca.SX.sym("w", n)                   # 1/hbar or 1 per stage
         mask = ca.SX.sym("mask", n)                   # 0: the move dnu(s) is held at 0
+        # controller.first_move = "applied": eta(1) from the velocity being applied now
+        nu_first = ca.SX.sym("nu_first", dof)
+        use_first = ca.SX.sym("use_first")
         sq = {k: np.sqrt(np.asarray(getattr(c, k), dtype=float))
               for k in ("q1", "r1", "p1", "q1_neighbour")}
 
@@ -226,7 +229,8 @@ class OuterNmpc:
                 residuals.append(sw * ca.sqrt(active[j]) * sq["q1_neighbour"]
                                  * (eta - nb[:, s] - (offset - nb_off)))
             nu_s = nu + mask[s] * u
-            f1 = ca.vertcat(*model.euler_eta(eta, nu_s, self.dt, ca), nu_s)
+            nu_kin = _first_velocity(nu_s, nu_first, use_first) if s == 0 else nu_s
+            f1 = ca.vertcat(*model.euler_eta(eta, nu_kin, self.dt, ca), nu_s)
             if s == n - 1:
                 slack_move = ca.SX.sym("slack_move")
                 z.append(slack_move)
@@ -251,7 +255,7 @@ class OuterNmpc:
         z = ca.vertcat(*z)
         r = ca.vertcat(*residuals)
         p = ca.vertcat(eta0, nu_prev, ca.vec(ref), *[ca.vec(b) for b in nbs], active, weights,
-                       mask)
+                       mask, nu_first, use_first)
         cost = ca.sumsqr(r) + c.terminal_slack_weight * slack
         # Each stage's gaps, then the terminal set (the last row).
         g = ca.vertcat(*defects, terminal - slack)
@@ -275,7 +279,8 @@ class OuterNmpc:
         self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, _IPOPT_WARM)
         self._gn = None
         if c.solver == "gauss-newton":
-            self._gn = self._build_gauss_newton(z, p, r, cost, g, slack, (eta0, nu_prev, mask))
+            self._gn = self._build_gauss_newton(z, p, r, cost, g, slack,
+                                                (eta0, nu_prev, mask, nu_first, use_first))
 
     def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> _GaussNewton:
         """The functions of the condensed Gauss-Newton step (see :meth:`_solve_gauss_newton`).
@@ -288,7 +293,7 @@ class OuterNmpc:
         eta), so the chain rule needs only the moves, the poses and the slack.
         """
         n, dof = self.n, model.DOF
-        eta0, nu_prev, mask = rollout_symbols
+        eta0, nu_prev, mask, nu_first, use_first = rollout_symbols
         lam = ca.SX.sym("lam_terminal")
         jr = ca.jacobian(r, z)
         terminal_hess, _ = ca.hessian(g[-1], z)
@@ -317,7 +322,8 @@ class OuterNmpc:
         eta, nu, etas = eta0, nu_prev, []
         for s in range(n):
             nu = nu + mask[s] * u[s * dof:(s + 1) * dof]
-            eta = ca.vertcat(*model.euler_eta(eta, nu, self.dt, ca))
+            nu_kin = _first_velocity(nu, nu_first, use_first) if s == 0 else nu
+            eta = ca.vertcat(*model.euler_eta(eta, nu_kin, self.dt, ca))
             etas.append(eta)
         etas = ca.vertcat(*etas)
         sensitivity = ca.Function("outer_sensitivity", [u, p],
@@ -350,13 +356,17 @@ class OuterNmpc:
         return m
 
     def parameters(self, interval: int, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
-                   neighbours: list[np.ndarray | None]) -> np.ndarray:
-        """p of the variant H: eta(0), nu(-1), eta_0(0..N), eta_j(0..N), activity, w, m."""
+                   neighbours: list[np.ndarray | None],
+                   nu_now: np.ndarray | None = None) -> np.ndarray:
+        """p of the variant H: eta(0), nu(-1), eta_0(0..N), eta_j(0..N), activity, w, m, and
+        the velocity eta(1) is predicted with when ``nu_now`` is given (else nu(0))."""
         size = (self.n + 1) * model.DOF
         active = np.array([0.0 if nb is None else 1.0 for nb in neighbours] or [0.0])
         nb_cols = [np.zeros(size) if nb is None else np.asarray(nb).ravel() for nb in neighbours]
+        first = (np.zeros(model.DOF + 1) if nu_now is None
+                 else np.r_[np.asarray(nu_now, dtype=float), 1.0])
         return np.concatenate([eta0, nu0, np.asarray(ref).ravel(), *nb_cols, active,
-                               self.stage_weights(interval), self.move_mask(interval)])
+                               self.stage_weights(interval), self.move_mask(interval), first])
 
     def initial_guess(self, eta0: np.ndarray, nu0: np.ndarray,
                       nu_plan: np.ndarray | None) -> np.ndarray:
@@ -389,27 +399,32 @@ class OuterNmpc:
 
     def solve_all(self, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
                   neighbours: list[np.ndarray | None], x0: np.ndarray,
-                  accept=None) -> dict[int, OuterSolution]:
+                  accept=None, nu_now: np.ndarray | None = None) -> dict[int, OuterSolution]:
         """Solves the variants of one trigger from the primal start ``x0``: H = 1 first, then
         H_max, H_max - 1, ... until ``accept(costs)`` says the variants so far decide rule (20)
         (without ``accept``, all of them; a failed H = 1 ends the search).
 
         ``ref``: eta_0(s), s = 0..N, shape (N+1, 5); ``neighbours``: per slot the neighbour's
-        eta_j(s), s = 0..N, or None when no fresh prediction is at hand (its term is dropped).
+        eta_j(s), s = 0..N, or None when no fresh prediction is at hand (its term is dropped);
+        ``nu_now``: see :meth:`solve`.
         """
-        out = {1: self.solve(1, eta0, nu0, ref, neighbours, x0)}
+        out = {1: self.solve(1, eta0, nu0, ref, neighbours, x0, nu_now)}
         if not out[1].ok:
             return out
         for h in range(self.h_max, 1, -1):
-            out[h] = self.solve(h, eta0, nu0, ref, neighbours, x0)
+            out[h] = self.solve(h, eta0, nu0, ref, neighbours, x0, nu_now)
             if accept is not None and accept({k: v.cost for k, v in out.items()}):
                 break
         return out
 
     def solve(self, interval: int, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
-              neighbours: list[np.ndarray | None], x0: np.ndarray) -> OuterSolution:
-        """Solves the variant ``interval`` = H from the primal start ``x0``."""
-        p = self.parameters(interval, eta0, nu0, ref, neighbours)
+              neighbours: list[np.ndarray | None], x0: np.ndarray,
+              nu_now: np.ndarray | None = None) -> OuterSolution:
+        """Solves the variant ``interval`` = H from the primal start ``x0``.
+
+        ``nu_now``: the velocity over the first step, when eta(1) is to be predicted with it
+        (``controller.first_move = "applied"``) instead of with the free nu(0)."""
+        p = self.parameters(interval, eta0, nu0, ref, neighbours, nu_now)
         self.last_iterations = 0
         if self._gn is not None:
             sol, x_last = self._solve_gauss_newton(interval, p, x0, eta0)
@@ -561,6 +576,12 @@ class OuterNmpc:
         self._warm[interval] = (np.asarray(sol["lam_x"]).ravel(),
                                 np.asarray(sol["lam_g"]).ravel())
         return self._solution(interval, np.asarray(sol["x"]).ravel(), float(sol["f"]), eta0)
+
+
+def _first_velocity(nu0, nu_first, use_first):
+    """The velocity of the first step's kinematics: nu(0), or (use_first = 1) the velocity
+    applied now. With use_first = 0 it is nu(0) to the last bit (0 * x + 1 * y = y)."""
+    return use_first * nu_first + (1 - use_first) * nu0
 
 
 def choose_interval(costs: dict[int, float], tol_abs: float, tol_rel: float) -> int:
