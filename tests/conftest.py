@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from uuvsim import scenario
+from uuvsim import access, bus, scenario, topics
 
 
 @pytest.fixture(scope="session")
@@ -80,3 +80,19 @@ def supervisors():
         yield s
     finally:
         s.cleanup()
+
+
+def wait_step(out: Path, step: int, timeout_s: float = 120.0) -> int:
+    """Polls the supervisor until the run has passed ``step``, one short session per look (a
+    session held for seconds would be reported as foreign)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if (out / "processes.json").exists():
+            info = json.loads((out / "processes.json").read_text())
+            login = Path(info["credentials"]) / f"{access.CLI}.json"
+            with bus.Bus(info["endpoint"], info["run"], "supervisor", 1, login) as b:
+                reply = b.ask(topics.SUPERVISOR_QUERY, "action=status", timeout_s=2.0)
+            if reply is not None and json.loads(reply)["step"] >= step:
+                return json.loads(reply)["step"]
+        time.sleep(0.3)
+    raise TimeoutError(f"the run did not reach step {step}")

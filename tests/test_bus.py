@@ -96,12 +96,20 @@ def test_two_processes_exchange_messages(router):
 
 def test_other_runs_are_not_heard(router):
     got = []
-    with bus.Bus(router, "run-a", "supervisor", 0) as a, bus.Bus(router, "run-b", "ocean", 0) as b:
-        a.subscribe(topics.STATE, lambda m, i: got.append(m))
+    state = codec.State(eta=np.zeros(5), nu=np.zeros(5))
+    with (bus.Bus(router, "run-a", "supervisor", 0) as a,
+          bus.Bus(router, "run-b", "ocean", 0) as b,
+          bus.Bus(router, "run-a", "ocean", 0) as same_run):
+        a.subscribe(topics.STATE, lambda m, i: got.append(m.step))
         time.sleep(0.5)
-        b.publish(topics.STATE, 1, 0, codec.State(eta=np.zeros(5), nu=np.zeros(5)))
-        time.sleep(0.5)
-    assert got == []
+        b.publish(topics.STATE, 1, 7, state)            # another run: never heard
+        # the positive control, sent after it: the subscription works, and on one router the
+        # two messages would arrive in order
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not got:
+            same_run.publish(topics.STATE, 1, 8, state)
+            time.sleep(0.2)
+    assert got and set(got) == {8}
 
 
 def test_spoofed_and_malformed_messages_are_counted_and_dropped(router):

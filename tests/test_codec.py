@@ -19,6 +19,7 @@ EXAMPLES = [
     codec.Command(tau=rng.normal(size=5)),
     codec.Tx(packet=PACKET),
     codec.Tx(packet=None),
+    codec.Tx(packet=dataclasses.replace(PACKET, leader=dataclasses.replace(PACKET, sender=0))),
     codec.Inbox(packets=(PACKET, PACKET)),
     codec.Inbox(packets=()),
     codec.Clock(t_s=12.4),
@@ -135,3 +136,11 @@ def _equal(a, b) -> bool:
     if isinstance(a, tuple):
         return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
     return a == b
+
+
+def test_a_relay_inside_a_relay_is_refused():
+    inner = dataclasses.replace(PACKET, sender=0)
+    nested = dataclasses.replace(PACKET, leader=dataclasses.replace(inner, leader=inner))
+    raw = codec.encode("vehicle", 2, 40, codec.Tx(packet=nested))
+    with pytest.raises(codec.CodecError, match="carries no relay of its own"):
+        codec.decode(raw)

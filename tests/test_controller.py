@@ -88,3 +88,27 @@ def test_the_tube_resets_when_the_nominal_velocity_drifts_too_far(smoke):
         c.inner.solve = spy
         c.step(1, eta, nu, [])
         assert seen[0][0] == pytest.approx(0.0 if reset else offset), (offset, reset)
+
+
+@pytest.mark.parametrize("relay", [False, True])
+def test_the_leader_packet_is_relayed_down_a_chain(relay):
+    """chain-turns: follower 1 hears the leader, 2 hears only 1. With relay_leader, 1's packets
+    carry the leader's own, and 2 takes eta_0 from it; without, 2 ignores it."""
+    from uuvsim import scenario
+
+    sc = scenario.load("chain-turns", {"controller.relay_leader": relay})
+    path = ReferencePath(sc.leader)
+    first, second = DrmpcController(sc, 1), DrmpcController(sc, 2)
+    eta1, eta2, nu = np.array([-5.0, 2.0, 0, 0, 0]), np.array([-5.0, 9.0, 0, 0, 0]), np.zeros(5)
+    from_leader = leader_packet(path, 0, sc.controller.horizon, sc.dt_s)
+    out = first.step(1, eta1, nu, [from_leader])
+    assert out.triggered
+    assert (out.packet.leader is from_leader) == relay
+    assert out.packet.leader is None or out.packet.leader.sent_step == 0   # the leader's stamp
+    second.step(3, eta2, nu, [out.packet])
+    assert (0 in second.table.newest) == relay
+    ref = second.leader_reference(3, 0.0)
+    if relay:      # the leader's own reference, aged by its own stamp (3 steps)
+        np.testing.assert_allclose(ref[0, :3], from_leader.eta[3, :3])
+    else:          # UUV1's prediction minus its offset
+        np.testing.assert_allclose(ref[0, :3], out.packet.eta[2, :3] - sc.follower(1).offset[:3])

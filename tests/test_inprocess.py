@@ -18,13 +18,18 @@ def test_smoke_converges(smoke_summary, smoke):
     assert smoke_summary["steps"] == smoke.steps
     for i, f in smoke_summary["followers"].items():
         assert f["solver_fallbacks"] == 0, (i, f)
+        # A run is a pure function of (scenario, seed), so these bounds do not depend on the
+        # machine. Measured: final errors 0.012-0.015 m; the bound is the paper's 0.07 m of
+        # Fig. 15 with room left.
         assert f["final_error_m"] < 0.05, (i, f)
         if 0 in smoke.neighbours(int(i)):
             # Hears the leader: in formation by 30 s, as in the paper (Fig. 15: < 0.07 m).
             assert f["max_error_after_30s_m"] < 0.07, (i, f)
         else:
             # Hears a follower only: its reference is that follower's (still converging)
-            # prediction, so it settles later.
+            # prediction, so it settles later (measured 36.0 s, against 20-24 s for the others).
+            # 45 s: the paper's 30 s (Fig. 15) and half again for the extra hop; a stated bound
+            # with room, not a derivation.
             assert f["settle_time_s"] < 45.0, (i, f)
 
 

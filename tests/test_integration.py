@@ -15,7 +15,7 @@ import time
 import pytest
 from rerun.chunk import RrdReader
 
-from tests.conftest import pid_alive
+from tests.conftest import pid_alive, wait_step
 
 RUN_TIMEOUT_S = 240
 #: Fields that must be equal between a multi-process run and the in-process reference.
@@ -75,10 +75,8 @@ def test_sigint_leaves_a_readable_recording_and_no_child(tmp_path, supervisors):
     out = tmp_path / "interrupted"
     p = supervisors.start(out, "--scenario", "smoke")
     children = supervisors.children(out)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not _plant_steps_logged(out):
-        time.sleep(0.2)
-    time.sleep(2.0)                               # some steps into the run
+    # 40 steps in: the other 260 take seconds even on a machine far faster than this one
+    wait_step(out, 40)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err[-2000:]
@@ -88,11 +86,6 @@ def test_sigint_leaves_a_readable_recording_and_no_child(tmp_path, supervisors):
     assert any(c.entity_path == "/plots/error/uuv1" for c in reader.stream().to_chunks())
     time.sleep(0.5)
     assert [n for n, pid in children.items() if pid_alive(pid)] == []
-
-
-def _plant_steps_logged(out) -> bool:
-    log = out / "ocean.log"
-    return log.exists() and "fleet up" in log.read_text(errors="replace")
 
 
 def test_two_runs_at_once_do_not_see_each_other(tmp_path, supervisors):

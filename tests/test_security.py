@@ -18,7 +18,7 @@ import zenoh
 
 from supervisor import inprocess
 from supervisor.launcher import FOREIGN_AFTER, SESSION_CHECK_S
-from tests.conftest import pid_alive
+from tests.conftest import pid_alive, wait_step
 from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME
 from uuvsim import access, bus, codec, scenario, topics
@@ -80,22 +80,6 @@ def _outsider(endpoint: str, login: tuple[str, str] | None) -> zenoh.Session:
     return zenoh.open(c)
 
 
-def _wait_step(out: Path, step: int, timeout_s: float = 120.0) -> int:
-    """Polls the supervisor until the run has passed ``step``, one short session per look (a
-    session held for seconds would be reported as foreign)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if (out / "processes.json").exists():
-            info = json.loads((out / "processes.json").read_text())
-            login = Path(info["credentials"]) / f"{access.CLI}.json"
-            with bus.Bus(info["endpoint"], info["run"], "supervisor", 1, login) as b:
-                reply = b.ask(topics.SUPERVISOR_QUERY, "action=status", timeout_s=2.0)
-            if reply is not None and json.loads(reply)["step"] >= step:
-                return json.loads(reply)["step"]
-        time.sleep(0.3)
-    raise TimeoutError(f"the run did not reach step {step}")
-
-
 def _state(step: int) -> bytes:
     return codec.encode("ocean", 1, step, codec.State(eta=np.full(5, 40.0), nu=np.zeros(5)))
 
@@ -105,7 +89,7 @@ def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors
     clean = inprocess.run(scenario.load("smoke"))
     out = tmp_path / "attacked"
     p = supervisors.start(out, "--scenario", "smoke", "--no-record")
-    now = _wait_step(out, 20)
+    now = wait_step(out, 20)
     info = json.loads((out / "processes.json").read_text())
     creds, run = Path(info["credentials"]), info["run"]
     keys = topics.Keys(run)
@@ -158,7 +142,7 @@ def test_someone_holding_the_credentials_is_reported(tmp_path, supervisors):
     out = tmp_path / "watched"
     p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--realtime", "--speed",
                           "5")
-    _wait_step(out, 1)
+    wait_step(out, 1)
     info = json.loads((out / "processes.json").read_text())
     creds = Path(info["credentials"])
     intruder = _outsider(info["endpoint"], access.read(creds / "vehicle-2.json"))

@@ -51,7 +51,9 @@ class Packet:
     """A prediction broadcast by UUV_j at step ``sent_step`` (paper eqs. 6-7).
 
     ``eta``: predicted eta_j(s | t), s = 0..N, NED (m, rad); ``nu``: predicted nu_j(s | t),
-    s = 0..N-1, body frame (m/s, rad/s); ``interval``: the H* it chose (steps).
+    s = 0..N-1, body frame (m/s, rad/s); ``interval``: the H* it chose (steps). ``leader``: with
+    ``controller.relay_leader``, the newest packet of the virtual leader the sender holds, as the
+    leader sent it (its own stamp), relayed inside this one; it carries no relay of its own.
     """
 
     sender: int
@@ -59,6 +61,7 @@ class Packet:
     interval: int
     eta: np.ndarray = _array(None, 5)
     nu: np.ndarray = _array(None, 5)
+    leader: Packet | None = None
 
 
 @dataclass(frozen=True)
@@ -325,6 +328,9 @@ def _unpack_fields(cls, table: dict, where: str, envelope: set):
     extra = set(table) - names - envelope
     if extra:
         raise CodecError(f"{where}: unknown fields {sorted(map(str, extra))}")
+    if cls is Packet and isinstance(table.get("leader"), dict) and table["leader"].get(
+            "leader") is not None:
+        raise CodecError(f"{where}.leader: a relayed packet carries no relay of its own")
     kwargs = {}
     for f in fields:
         if f.name not in table:

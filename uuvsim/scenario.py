@@ -104,6 +104,10 @@ class ControllerConfig:
     #: eq. 17 as written) or from the velocity the vehicle has at t_k ("applied": the inner loop
     #: acts on nu(k + 1) at the earliest, so nu(0 | t_k) is never applied). README "Choices".
     first_move: Literal["free", "applied"] = "free"
+    #: A follower forwards the newest leader packet it holds (with the leader's own stamp)
+    #: inside its own broadcast, so that followers that do not hear the leader take eta_0 from
+    #: it rather than from a neighbour's prediction minus its offset (no extra message).
+    relay_leader: bool = False
     #: Outer NMPC solver: Gauss-Newton SQP (ipopt where it does not converge), or ipopt alone
     #: (the exact reference). See vehicle.outer.
     solver: Solver = "gauss-newton"

@@ -79,7 +79,10 @@ class DrmpcController:
                                      h_max=self.h_max)
         self.inner = inner.InnerRmpc(c, params, self.dt, len(self.followers_heard))
         self.feso = Feso(c.feso, params, self.dt)
-        self.table = NeighbourTable(self.senders, scenario.channel.t_max)
+        # with relaying, the leader's packets also come inside the neighbours' (any follower
+        # may hold one), so its slot is kept even when UUV_i does not hear it directly
+        heard = (tuple(sorted({LEADER_ID, *self.senders})) if c.relay_leader else self.senders)
+        self.table = NeighbourTable(heard, scenario.channel.t_max)
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
@@ -114,9 +117,10 @@ class DrmpcController:
         return out
 
     def leader_reference(self, step: int, psi: float) -> np.ndarray | None:
-        """eta_0(s), s = 0..N: from the leader's packet when UUV_i hears it, else the mean of
-        the neighbours' predictions minus their offsets (docs/architecture.md section 3). Stale
-        packets still serve here (better an old reference than none); None before any packet."""
+        """eta_0(s), s = 0..N: from the leader's packet when UUV_i hears it (or, with
+        ``relay_leader``, holds one relayed by a neighbour), else the mean of the neighbours'
+        predictions minus their offsets (docs/architecture.md section 3). Stale packets still
+        serve here (better an old reference than none); None before any packet."""
         sources = [LEADER_ID] if LEADER_ID in self.table.newest else sorted(self.table.newest)
         refs = []
         for j in sources:
@@ -145,6 +149,9 @@ class DrmpcController:
         else:
             self.feso.update(eta, self.tau_prev)
         self.table.receive(packets)
+        if self.config.relay_leader:
+            self.table.receive([p.leader for p in packets if p.sender in self.senders
+                                and p.leader is not None and p.leader.sender == LEADER_ID])
         packet, triggered, fallback = None, False, False
         self.last_costs = np.full(3, np.nan)
         outer_ms = 0.0
@@ -216,8 +223,9 @@ class DrmpcController:
         self.interval = chosen
         self.next_trigger = k + chosen
         self.counters["broadcasts"] += 1
+        relayed = self.table.newest.get(LEADER_ID) if c.relay_leader else None
         return Packet(sender=self.ident, sent_step=k, interval=chosen, eta=eta_plan,
-                      nu=nu_plan), fallback
+                      nu=nu_plan, leader=relayed), fallback
 
     def _shifted_plan(self, k: int) -> np.ndarray | None:
         """The previous plan shifted to step k, its last velocity held (eq. 30's candidate)."""
