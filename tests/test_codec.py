@@ -125,6 +125,51 @@ def test_random_maps_raise_only_codec_errors(table, kind):
         codec.decode(msgpack.packb(table, use_bin_type=True))
 
 
+def _paths(value, prefix=()):
+    """Every place in a packed message map a value sits at, as a tuple of keys and indices."""
+    yield prefix
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(value, list):
+        for n, v in enumerate(value):
+            yield from _paths(v, (*prefix, n))
+
+
+def _replaced(value, path, new):
+    if not path:
+        return new
+    head, rest = path[0], path[1:]
+    if isinstance(value, dict):
+        return {**value, head: _replaced(value[head], rest, new)}
+    return [_replaced(v, rest, new) if n == head else v for n, v in enumerate(value)]
+
+
+# wrong types, shapes, sizes, steps and roles in the places a valid message has values
+_WRONG = (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats()
+          | st.text(max_size=12) | st.binary(max_size=80)
+          | st.sampled_from(["ocean", "leader", "channel", "vehicle", "supervisor", "", "x" * 99])
+          | st.lists(st.integers(-3, 40), max_size=4)
+          | st.fixed_dictionaries({"shape": st.lists(st.integers(-2, 20), max_size=3),
+                                   "data": st.binary(max_size=200)}))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(range(len(EXAMPLES))), st.data())
+def test_valid_looking_messages_with_one_wrong_value_raise_only_codec_errors(n, data):
+    """Structured fuzzing: a valid message of every kind, one of its values (the envelope, a
+    field, an array's shape or bytes, an item of a list) replaced by a value of the wrong
+    type, shape, size or range."""
+    table = msgpack.unpackb(codec.encode("vehicle", 1, 5, EXAMPLES[n]), raw=False)
+    paths = [p for p in _paths(table) if p]
+    path = data.draw(st.sampled_from(paths))
+    mutated = _replaced(table, path, data.draw(_WRONG))
+    with contextlib.suppress(codec.CodecError):
+        message = codec.decode(msgpack.packb(mutated, use_bin_type=True))
+        # what decodes must be a well-formed body of its kind
+        assert type(message.body) in codec.KINDS.values() and message.step >= 0
+
+
 def _equal(a, b) -> bool:
     """Deep equality of two bodies, arrays compared exactly (NaN equal to NaN where both are)."""
     if type(a) is not type(b):
