@@ -134,17 +134,21 @@ def run(args, scenario: Scenario, log) -> int:
                 current["step"] = k
             window.advance(k)
 
-            def hold(until, k=k) -> bool:
-                """Waits for ``until()``, repeating the last clock; False after the timeout."""
-                deadline = time.monotonic() + node.START_TIMEOUT_S
+            def hold(until, k=k, timeout_s: float | None = node.START_TIMEOUT_S) -> bool:
+                """Waits for ``until()``, repeating the last clock; False after the timeout
+                (None: no timeout)."""
+                deadline = None if timeout_s is None else time.monotonic() + timeout_s
                 while not mailbox.wait(until, CLOCK_REPEAT_S):
-                    if time.monotonic() > deadline:
+                    if deadline is not None and time.monotonic() > deadline:
                         return False
                     if k > args.start_step:
                         b.publish(topics.CLOCK, None, k - 1,
                                   codec.Clock(t_s=(k - 1) * scenario.dt_s))
                 return True
 
+            if args.paused and k == topics.PAUSE_STEP and args.realtime is None:
+                log.info("paused at step %d until the supervisor resumes the run", k)
+                hold(lambda k=k: k in done or bool(stop), timeout_s=None)
             if (k in fault_steps and args.realtime is None
                     and not hold(lambda k=k: k in done or bool(stop))):
                 log.warning("step %d: the supervisor did not carry out its fault within %.0f s: "
@@ -214,6 +218,9 @@ def main() -> None:
     p.add_argument("--hold-at", type=_steps, default=[], metavar="STEPS",
                    help="steps (comma-separated) to hold the clock at until the supervisor "
                         "has carried out its faults there")
+    p.add_argument("--paused", action="store_true",
+                   help=f"hold the clock at step {topics.PAUSE_STEP} until the supervisor "
+                        f"resumes the run (lockstep only)")
     args = p.parse_args()
     log = node.setup_logging(args.log_level, ROLE)
     scenario = node.load_scenario(args, p)

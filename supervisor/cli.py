@@ -1,6 +1,7 @@
 """The ``supervisor`` command line (docs/architecture.md section 1).
 
-``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I`` and ``status`` talk to
+``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I``, ``status`` and
+``resume`` (a run started ``--paused``) talk to
 a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine
 (with the run's own ``cli`` credentials); ``router`` runs a standalone Zenoh router with
 authentication and access control, for runs across hosts (supervisor.router);
@@ -106,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "arrive (processes only)")
     up.add_argument("--speed", type=_positive(float), default=1.0,
                     help="with --realtime: this many times faster than real time (default 1)")
+    up.add_argument("--paused", action="store_true",
+                    help=f"hold the run at step {topics.PAUSE_STEP} until 'supervisor resume' "
+                         f"(to schedule faults first; processes, lockstep only)")
     up.add_argument("--no-record", action="store_true", help="skip the .rrd recording")
     up.add_argument("--faults-from", type=Path, metavar="SUMMARY",
                     help="replace the scenario's [[faults]] by those a run carried out (its "
@@ -126,6 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="continue it this much simulated time later (s or steps)")
     st = sub.add_parser("status", help="the processes of a running fleet")
     st.add_argument("--run", help="run id (default: the only run going)")
+    rs = sub.add_parser("resume", help="let a run started with 'up --paused' go on")
+    rs.add_argument("--run", help="run id (default: the only run going)")
     router.add_parser(sub)
     sub.add_parser("reproduce", help="paper reproductions and benchmarks (long; see --help)",
                    add_help=False)
@@ -154,6 +160,11 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     if args.start and not args.connect:
         p.exit(2, f"{p.prog}: error: --start is for --connect (processes on other hosts "
                   f"need a router they can reach)\n")
+    if args.realtime and args.in_process:
+        p.exit(2, f"{p.prog}: error: --realtime needs the processes (not --in-process)\n")
+    if args.paused and (args.in_process or args.realtime):
+        p.exit(2, f"{p.prog}: error: --paused is for a lockstep run of the processes (not "
+                  f"--in-process or --realtime)\n")
     start = None
     if args.start:
         start = {n for n in args.start if n != "vehicles"}
@@ -180,8 +191,6 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     record = not args.no_record
-    if args.realtime and args.in_process:
-        p.exit(2, f"{p.prog}: error: --realtime needs the processes (not --in-process)\n")
     if args.in_process:
         result = launcher.run_in_process(sc, out_dir, run_id, stop, record)
         status = 130 if stop.is_set() else 0
@@ -189,7 +198,8 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         result, status = launcher.run_processes(sc, path, out_dir, run_id, stop, args.connect,
                                                 args.deadline, record,
                                                 args.speed if args.realtime else None,
-                                                args.credentials, args.tls, start)
+                                                args.credentials, args.tls, start,
+                                                args.paused)
     summary.write(result, out_dir)
     print(summary.table(result))
     print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
@@ -241,6 +251,8 @@ def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         status = _ask(b, "action=status")
         if status is None or args.command == "status":
             answer = status
+        elif args.command == "resume":
+            answer = _ask(b, "action=resume")
         else:
             dt = status["dt_s"]
             params = f"action={args.command}&target={args.target}"
@@ -259,7 +271,7 @@ def cmd_fault(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         return 1
     if args.command == "status":
         print(f"run {answer['run']} ({answer['scenario']}): step {answer['step']}/"
-              f"{answer['steps']}")
+              f"{answer['steps']}{' (paused)' if answer.get('paused') else ''}")
         for name, proc in answer["processes"].items():
             print(f"  {name:12} pid {proc['pid']:>7}  {proc['state']}")
     else:

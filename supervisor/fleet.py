@@ -67,7 +67,8 @@ class Fleet:
 
     def __init__(self, scenario: Scenario, scenario_path: Path, endpoint: str, run_id: str,
                  out_dir: Path, deadline_s: float, realtime: float | None = None,
-                 credentials: Path | None = None, tls: tuple[Path, Path, Path] | None = None):
+                 credentials: Path | None = None, tls: tuple[Path, Path, Path] | None = None,
+                 paused: bool = False):
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.endpoint = endpoint
@@ -93,6 +94,11 @@ class Fleet:
         #: Asks the ocean to hold the clock for a fault at a step ("next": the next one) and
         #: returns that step; raises ValueError when the step has passed.
         self.hold_for_fault: Callable[[str], int] | None = None
+        #: ``up --paused``: the ocean holds the clock at topics.PAUSE_STEP until ``resume``
+        #: sets ``resume_requested`` (the launcher then tells the ocean, and sets ``paused``
+        #: False).
+        self.paused = paused
+        self.resume_requested = False
 
     # --- starting ----------------------------------------------------------------------------
 
@@ -109,6 +115,8 @@ class Fleet:
         steps = sorted({f[0] for f in self.scheduled})
         if role == "ocean" and steps and self.realtime is None:
             cmd += ["--hold-at", ",".join(map(str, steps))]
+        if role == "ocean" and self.paused:
+            cmd.append("--paused")
         if self.realtime is not None and role in ("vehicle", "channel"):
             cmd.append("--realtime")
         if self.tls is not None:
@@ -217,7 +225,7 @@ class Fleet:
         with self.lock:
             return {"run": self.run_id, "scenario": self.scenario.name,
                     "step": self.progress_step, "steps": self.scenario.steps,
-                    "dt_s": self.scenario.dt_s,
+                    "dt_s": self.scenario.dt_s, "paused": self.paused,
                     "processes": {c.name: {"pid": c.popen.pid, "state": c.state()}
                                   for c in self.children.values()},
                     "faults": [{"step": s, "action": a, "target": t, "source": src,
@@ -259,13 +267,20 @@ class Fleet:
         return text
 
     def answer(self, parameters: str) -> bytes:
-        """The supervisor's queryable: ``action=status``, or ``action=kill&target=3`` with
-        ``at=<step>|next`` (default next) and, for a stop, ``for=<steps>`` (then a cont)."""
+        """The supervisor's queryable: ``action=status``, ``action=resume`` (a paused run), or
+        ``action=kill&target=3`` with ``at=<step>|next`` (default next) and, for a stop,
+        ``for=<steps>`` (then a cont)."""
         fields = topics.query_fields(parameters)
         try:
             action = fields.get("action", "")
             if action == "status":
                 return json.dumps(self.status()).encode()
+            if action == "resume":
+                with self.lock:
+                    if not self.paused or self.resume_requested:
+                        raise ValueError("the run is not paused")
+                    self.resume_requested = True
+                return json.dumps({"ok": f"resumed at step {topics.PAUSE_STEP}"}).encode()
             target = int(fields.get("target", ""))
             duration = int(fields.get("for", "0"))
             self._check(action, target)

@@ -233,8 +233,10 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                   record: bool = True, realtime: float | None = None,
                   credentials: Path | None = None,
                   tls: tuple[Path, Path, Path] | None = None,
-                  only: set[str] | None = None) -> tuple[dict, int]:
+                  only: set[str] | None = None, paused: bool = False) -> tuple[dict, int]:
     """Runs the fleet as processes; returns (summary, exit status).
+
+    ``paused``: the ocean holds the clock at topics.PAUSE_STEP until ``supervisor resume``.
 
     The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
     the channel dies (status 1). A vehicle that dies unexpectedly is logged and the run goes on
@@ -260,7 +262,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     if realtime is not None:
         deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
     fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s, realtime,
-                  credentials, tls)
+                  credentials, tls, paused)
     login = None if credentials is None else credentials / "supervisor.json"
     for f in scenario.faults:
         if f.action != "outage":   # outages are the channel's (channel.core)
@@ -284,6 +286,9 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             sessions = SessionWatch(router, collector, str(b.session.zid()))
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
                      len(fleet.children), out_dir)
+            if paused:
+                log.warning("paused at step %d: schedule faults, then 'python -m supervisor "
+                            "resume --run %s'", topics.PAUSE_STEP, run_id)
             while not stop.is_set():
                 collector.drain()
                 sessions.check()
@@ -296,6 +301,10 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                                 step * scenario.dt_s, source, action, target)
                     fleet.act(action, target, source, step)
                     acted.add(step)
+                if fleet.resume_requested and fleet.paused:
+                    log.warning("resumed at step %d", topics.PAUSE_STEP)
+                    acted.add(topics.PAUSE_STEP)
+                    fleet.paused = False
                 for step in sorted(acted):   # the ocean holds the clock there until now
                     b.publish(topics.CONTROL, None, step,
                               codec.Control(action="done", target=0, value=step, text=""))

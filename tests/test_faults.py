@@ -86,21 +86,24 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     out = tmp_path / "kill"
     path = _longer_smoke(tmp_path, 100.0)
     long = scenario.load(path)
-    p = supervisors.start(out, "--scenario", path)
+    # Paused at the start, so that the restart is scheduled before anything moves: where it
+    # lands does not depend on the machine's speed.
+    p = supervisors.start(out, "--scenario", path, "--paused")
+    _wait_step(out, 1)
+    run = _run_id(out)
+    shown = _cli("status", "--run", run).stdout       # the command users type
+    assert f"/{long.steps} (paused)" in shown and "vehicle-2" in shown
+    assert "at step 250" in _cli("restart", "2", "--at", "250steps", "--run", run).stdout
+    assert "resumed" in _cli("resume", "--run", run).stdout
     alive_at = _wait_step(out, 40)                    # vehicle 2 ran at least until here
     pid = supervisors.children(out)["vehicle-2"]
-    os.kill(pid, signal.SIGKILL)                      # a crash, from outside the supervisor
-    killed_at = _wait_step(out, 50)
-    _wait_step(out, killed_at + 20)                   # dead for 20 steps at least
-    restarted = _cli("restart", "2", "--run", _run_id(out))
-    assert "restarted vehicle 2" in restarted.stdout
-    shown = _cli("status", "--run", _run_id(out)).stdout       # the command users type
-    assert f"/{long.steps}" in shown and "vehicle-2" in shown
+    # a crash, from outside the supervisor, long before step 250 (waiting polls every 0.3 s)
+    os.kill(pid, signal.SIGKILL)
     status, err = _finish(p)
     assert status == 1, err[-2000:]                   # the crash is reported ...
     assert "vehicle-2 exited with status -9" in err
     s = _summary(out)                                 # ... and the run went on to the end
-    assert s["faults"][0]["step"] < 250, "the run raced ahead: too few steps left to rejoin"
+    assert s["faults"][0]["step"] == 250
     assert s["steps"] == long.steps
     f = s["followers"]
     assert f["1"]["max_error_after_30s_m"] < 0.07     # the others held formation
@@ -138,24 +141,27 @@ def _recorded(reader: RrdReader, entity: str) -> dict[int, float]:
 
 
 def test_stop_for_a_while_from_the_terminal(tmp_path, supervisors):
-    """``stop 2 --for 10``: hung for 10 s of simulated time, caught by the deadline, then it
-    joins again and converges; where it all happens does not depend on the machine's speed."""
+    """``stop 2 --at 60steps --for 10`` on a paused run: hung for 10 s of simulated time,
+    caught by the deadline, then it joins again and converges; where it all happens does not
+    depend on the machine's speed."""
     out = tmp_path / "stop"
     # Deadline 3 s: one missed deadline drops a vehicle until it joins again, and a vehicle that
     # has just rejoined far from its slot solves slowly at first (ipopt takes over; on a
     # loaded machine a 1 s deadline was missed again, seen)
     p = supervisors.start(out, "--scenario", _longer_smoke(tmp_path, 100.0), "--deadline",
-                          "3.0")
-    now = _wait_step(out, 60)
+                          "3.0", "--paused")
+    _wait_step(out, 1)
     run = _run_id(out)
-    answer = _cli("stop", "2", "--for", "10", "--run", run).stdout
-    assert "stopped vehicle 2" in answer
+    answer = _cli("stop", "2", "--at", "60steps", "--for", "10", "--run", run).stdout
+    assert "stop vehicle 2 at step 60" in answer
+    assert "resumed" in _cli("resume", "--run", run).stdout
+    assert "not paused" in _cli("resume", "--run", run, check=False).stderr
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
     stop, cont = s["faults"]
     assert (stop["action"], cont["action"]) == ("stop", "cont")
-    assert stop["step"] > now and cont["step"] - stop["step"] == 50        # 10 s of sim time
+    assert (stop["step"], cont["step"]) == (60, 60 + 50)                   # 10 s of sim time
     f = s["followers"]["2"]
     assert f["deadline_misses"] == 1
     assert [e["event"] for e in f["membership"]] == ["left", "joined"]
@@ -200,7 +206,8 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
     if ident is not None:
         spoofed = codec.encode(role, ident + 100, 5, valid)
     else:
-        spoofed = codec.encode("fuzzer", 0, 5, valid)
+        stranger = next(r for r in codec.ROLES if r not in stream.roles)
+        spoofed = codec.encode(stranger, 0, 5, valid)      # a role this stream is not for
     oversize = b"\x00" * (codec.MAX_MESSAGE_BYTES + 10)
     return [rng.bytes(64), oversize, non_finite, wrong_version, spoofed]
 
@@ -209,7 +216,8 @@ def _fuzz(endpoint: str, run: str, ids, credentials: Path) -> int:
     """Garbage on every stream, sent with the credentials of a linked router (which may put
     everything, so that the garbage reaches the receivers' own checks)."""
     sent = 0
-    with bus.Bus(endpoint, run, "fuzzer", 0, credentials / f"{access.ROUTER}.json") as b:
+    # the bus's own role and id are not used: it only puts raw bytes (and declares no token)
+    with bus.Bus(endpoint, run, "supervisor", 99, credentials / f"{access.ROUTER}.json") as b:
         for stream in topics.STREAMS:
             for ident in (ids if stream.per_id else [None]):
                 key = b.keys.key(stream, ident, ("vehicle", 1) if stream.by_sender else None)
@@ -257,14 +265,15 @@ def test_killing_the_supervisor_leaves_no_orphan(tmp_path, supervisors, sig):
         assert (out / "summary.json").exists()
 
 
-def test_killing_the_ocean_ends_the_run(tmp_path, supervisors):
-    out = tmp_path / "ocean"
+@pytest.mark.parametrize("role", ["ocean", "channel"])
+def test_killing_the_ocean_or_the_channel_ends_the_run(tmp_path, supervisors, role):
+    out = tmp_path / role
     p = supervisors.start(out, "--scenario", "smoke")
     _wait_step(out, 40)
-    os.kill(supervisors.children(out)["ocean"], signal.SIGKILL)
+    os.kill(supervisors.children(out)[role], signal.SIGKILL)
     status, err = _finish(p)
     assert status == 1
-    assert "ocean exited with status -9" in err and "cannot go on without the ocean" in err
+    assert f"{role} exited with status -9" in err and f"cannot go on without the {role}" in err
     s = _summary(out)
     assert 40 <= s["steps"] < 300
     reader = RrdReader(str(out / "run.rrd"))

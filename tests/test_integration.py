@@ -107,8 +107,11 @@ def test_two_runs_at_once_do_not_see_each_other(tmp_path, supervisors):
 
 
 def test_bad_arguments_exit_2_with_one_line(tmp_path):
-    for args in (["--scenario", "atlantis"], ["--duration", "-3"], ["--seed", "x"]):
+    for args in (["--scenario", "atlantis"], ["--duration", "-3"], ["--seed", "x"],
+                 ["--paused", "--in-process"], ["--set", "controller.hbar=1,2"],
+                 ["--set", "channel.min_delay=0"]):
         done, _ = _up(tmp_path, "bad", *args)
         assert done.returncode == 2
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and "error:" in lines[0], done.stderr
+        assert not (tmp_path / "bad").exists()            # refused before anything was made

@@ -88,12 +88,15 @@ def test_terminal_faults_at_a_sim_time_and_their_replay(tmp_path, supervisors):
     faults written in the scenario; ``--faults-from`` its summary replays it."""
     path = _long_smoke(tmp_path)
     out = tmp_path / "terminal"
-    p = supervisors.start(out, "--scenario", path, "--no-record")
+    # paused until the faults are scheduled: the machine's speed cannot make them late
+    p = supervisors.start(out, "--scenario", path, "--no-record", "--paused")
     supervisors.children(out)
     _wait_step(out, 1)
     run = _run_id(out)
     assert "at step 200" in _cli("kill", "2", "--at", "40", "--run", run).stdout
     assert "at step 250" in _cli("restart", "2", "--at", "250steps", "--run", run).stdout
+    assert "resumed" in _cli("resume", "--run", run).stdout
+    _wait_step(out, 10)
     late = _cli("kill", "1", "--at", "0.2", "--run", run, check=False)
     assert late.returncode == 1 and "has passed" in late.stderr
     status, err = _finish(p)

@@ -30,7 +30,7 @@ MAX_ARRAY_ELEMENTS = 4096
 MAX_LIST_ITEMS = 256
 MAX_STR_CHARS = 256
 #: The roles a sender may have.
-ROLES = ("ocean", "leader", "channel", "vehicle", "supervisor", "fuzzer")
+ROLES = ("ocean", "leader", "channel", "vehicle", "supervisor")
 _FLOAT64_LE = np.dtype("<f8")
 
 

@@ -57,6 +57,9 @@ FAULT_QUERY = "fault"
 #: A (re)joining vehicle takes part from this many steps after the ocean's current step (so
 #: that the channel hears of it in time).
 JOIN_MARGIN = 5
+#: A run started with ``supervisor up --paused`` holds its clock at this step (the fleet has
+#: done step 0) until ``supervisor resume``: faults can be scheduled before anything moves.
+PAUSE_STEP = 1
 #: Why a vehicle left or joined the run (``control`` "left" / "joined", summary "membership").
 EXITED, KILLED, HUNG = "exited", "killed", "hang past the deadline"
 RESTARTED, FELL_BEHIND = "restarted", "fell behind"
