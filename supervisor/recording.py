@@ -1,4 +1,4 @@
-"""The Rerun recording of a run: every rerun call of the project is in this module (STYLE.md 10).
+"""The Rerun recording of a run: every rerun call of the project is in this module.
 
 Entities (NED world frame, logged as Forward-Right-Down so the viewer shows depth downwards):
 

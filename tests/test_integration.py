@@ -106,6 +106,20 @@ def test_two_runs_at_once_do_not_see_each_other(tmp_path, supervisors):
         assert a["followers"] == b["followers"]
 
 
+def test_realtime_ticks_on_the_wall_clock(tmp_path):
+    """``--realtime --speed 1.5``: 12 s of simulated time take at least 8 s of wall time,
+    however fast the machine (in lockstep, start-up included, they take about 4.5 s here)."""
+    start = time.monotonic()
+    done, out = _up(tmp_path, "realtime", "--scenario", "smoke", "--duration", "12",
+                    "--realtime", "--speed", "1.5", "--no-record")
+    elapsed = time.monotonic() - start
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 60 and summary["mode"] == "processes"
+    assert elapsed >= 12 / 1.5
+    assert all(f["broadcasts"] > 0 for f in summary["followers"].values())
+
+
 def test_bad_arguments_exit_2_with_one_line(tmp_path):
     for args in (["--scenario", "atlantis"], ["--duration", "-3"], ["--seed", "x"],
                  ["--paused", "--in-process"], ["--set", "controller.hbar=1,2"],

@@ -50,13 +50,23 @@ def test_the_grid_is_every_combination(swept):
 
 def test_each_row_equals_a_single_run(swept, tmp_path):
     _, rows = swept
-    for r in rows:
-        folder = tmp_path / f"{r['controller.hbar']}-{r['seed']}"
-        done = _supervisor("up", "--scenario", "smoke", "--in-process", "--no-record",
-                           "--duration", DURATION, "--seed", str(r["seed"]),
-                           "--set", f"controller.hbar={r['controller.hbar']}",
-                           "--out", str(folder))
-        assert done.returncode == 0, done.stderr[-2000:]
+    folders = [tmp_path / f"{r['controller.hbar']}-{r['seed']}" for r in rows]
+    # the four single runs at once (each is one process; the machine has two cores)
+    runs = [subprocess.Popen([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                              "--in-process", "--no-record", "--duration", DURATION,
+                              "--seed", str(r["seed"]),
+                              "--set", f"controller.hbar={r['controller.hbar']}",
+                              "--out", str(folder)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            for r, folder in zip(rows, folders, strict=True)]
+    try:
+        errors = [p.communicate(timeout=3 * RUN_TIMEOUT_S)[1] for p in runs]
+    finally:
+        for p in runs:               # ours, by PID, should a wait have failed
+            if p.poll() is None:
+                p.kill()
+    for r, folder, p, err in zip(rows, folders, runs, errors, strict=True):
+        assert p.returncode == 0, err[-2000:]
         single = sweep.row({"id": "", "params": {}, "seed": r["seed"], "scenario_name": "smoke",
                             "wall_s": 0.0,
                             "summary": json.loads((folder / "summary.json").read_text())})

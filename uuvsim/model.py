@@ -17,8 +17,7 @@ to 5 DOF by body-of-revolution symmetry (heave like sway, pitch like yaw).
 
 Every function here is pure: it returns new values and never modifies its arguments. The scalar
 formulas are written once and evaluated either with :mod:`math` on floats (plant, observer) or with
-CasADi symbols (the MPC problems), so the plant and the prediction models cannot drift apart
-(STYLE.md 7).
+CasADi symbols (the MPC problems), so the plant and the prediction models cannot drift apart.
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ from types import ModuleType
 
 import numpy as np
 
-#: Names of the elements of eta, nu and tau, in order (STYLE.md 4).
+#: Names of the elements of eta, nu and tau, in order.
 ETA_NAMES = ("x", "y", "z", "theta", "psi")
 NU_NAMES = ("u", "v", "w", "q", "r")
 TAU_NAMES = ("tau_u", "tau_v", "tau_w", "tau_q", "tau_r")

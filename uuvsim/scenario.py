@@ -1,4 +1,4 @@
-"""Scenarios: TOML files loaded into frozen, typed dataclasses by a strict loader (STYLE.md 6).
+"""Scenarios: TOML files loaded into frozen, typed dataclasses by a strict loader.
 
 Every parameter of a run lives in its scenario file, once. An unknown key, a value of the wrong
 type or a bad value raises :class:`ScenarioError`, whose message names the file, the key and the

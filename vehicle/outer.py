@@ -19,10 +19,14 @@ Choices where the paper is open (README "Choices"):
   20 m away no velocity sequence reaches it in N steps, and a hard constraint would make the
   start infeasible;
 - "held" intervals: for the variant H the moves dnu(1..H-1) are 0, so the velocity reference
-  the inner loop tracks is constant over the interval (DESIGN section 4); "open-loop" leaves
-  them free. The hold is a parameter, a 0/1 mask m_s on the moves (dnu(s) = m_s u_s, the R1
-  term on u_s, so a masked u_s is 0 at the optimum): every variant has the same structure;
-- the neighbour sum runs over follower neighbours; the leader enters through eta_i0 only.
+  the inner loop tracks is constant over the interval (docs/architecture.md section 4);
+  "open-loop" leaves them free. The hold is a parameter, a 0/1 mask m_s on the moves
+  (dnu(s) = m_s u_s, the R1 term on u_s, so a masked u_s is 0 at the optimum): every variant
+  has the same structure;
+- the neighbour sum runs over follower neighbours; the leader enters through eta_i0 only;
+- eta(1) is predicted with the free nu(0), as eq. 17 is written, or (``controller.first_move =
+  "applied"``) with the velocity the vehicle has at the trigger, which is what moves it over
+  the first step (the inner loop acts on nu(1) at the earliest).
 
 One problem, two solvers (``controller.solver``):
 
@@ -88,7 +92,7 @@ _IPOPT_COLD = {
     "ipopt.max_iter": 300,
     "ipopt.nlp_scaling_method": "none",
 }
-#: ... and warm-started from the previous solution of the same variant (solvers.md).
+#: ... and warm-started from the previous solution of the same variant.
 _IPOPT_WARM = {
     **_IPOPT_COLD,
     "ipopt.mu_init": 1e-3,
