@@ -57,6 +57,11 @@ _UNITS = {"x": "m", "y": "m", "z": "m", "theta": "rad", "psi": "rad", "tau_u": "
           "tau_v": "N", "tau_w": "N", "tau_q": "N m", "tau_r": "N m"}
 
 
+#: The columns of series.parquet the figures use beside the pose, thrust and FESO ones.
+REQUIRED_COLUMNS = frozenset({"step", "t_s", "follower", "error_m", "triggered", "interval",
+                              "delay_steps", "cost_v1", "cost_chosen", "cost_hmax"})
+
+
 class ReportError(Exception):
     """A run folder that cannot be reported on; the message says what is missing."""
 
@@ -88,6 +93,10 @@ class Run:
         if set(self.ids) != set(self.scenario.follower_ids):
             raise ReportError(f"{self.folder}: the summary's followers {list(self.ids)} are not "
                               f"the scenario's {list(self.scenario.follower_ids)}")
+        missing = sorted(REQUIRED_COLUMNS - set(table.column_names))
+        if missing:
+            raise ReportError(f"{self.folder}: series.parquet has no {', '.join(missing)} (a run "
+                              f"of an older version): run the scenario again")
         node_ids = table["follower"].to_numpy()
         self.rows: dict[int, dict[str, np.ndarray]] = {}
         self.delays: list[int] = []

@@ -71,3 +71,17 @@ def test_report_without_scenario_json_asks_for_it(run_folder, tmp_path):
     done = _supervisor("report", str(folder), "--scenario", str(run_folder / "scenario.json"))
     assert done.returncode == 0, done.stderr[-2000:]
     assert (folder / "report" / "report.md").is_file()
+
+
+def test_report_on_a_series_of_an_older_version_says_so(run_folder, tmp_path):
+    import pyarrow.parquet as pq
+
+    folder = tmp_path / "older"
+    folder.mkdir()
+    for name in ("summary.json", "scenario.json"):
+        (folder / name).write_bytes((run_folder / name).read_bytes())
+    table = pq.read_table(run_folder / "series.parquet")
+    pq.write_table(table.drop_columns(["cost_v1", "delay_steps"]), folder / "series.parquet")
+    done = _supervisor("report", str(folder))
+    assert done.returncode == 2
+    assert "has no cost_v1, delay_steps" in done.stderr and "older version" in done.stderr
