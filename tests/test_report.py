@@ -68,9 +68,10 @@ def test_report_without_scenario_json_asks_for_it(run_folder, tmp_path):
         (folder / name).write_bytes((run_folder / name).read_bytes())
     done = _supervisor("report", str(folder))
     assert done.returncode == 2 and "--scenario" in done.stderr
-    done = _supervisor("report", str(folder), "--scenario", str(run_folder / "scenario.json"))
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert (folder / "report" / "report.md").is_file()
+    # what --scenario does (the figures themselves are the test above's)
+    run = report.Run(folder, run_folder / "scenario.json")
+    assert run.scenario == report.Run(run_folder).scenario
+    assert "| Self-triggered |" in report.markdown(run)
 
 
 def test_report_on_a_series_of_an_older_version_says_so(run_folder, tmp_path):
