@@ -66,7 +66,7 @@ def _array(values, shape):
 
 
 @pytest.mark.parametrize("raw, match", [
-    (_payload(v=2), "schema version"),
+    (_payload(v=codec.SCHEMA_VERSION - 1), "schema version"),   # another version of the codec
     (_payload(kind="teleport"), "unknown kind"),
     (_payload(role="pirate"), "unknown role"),
     (_payload(step=-1), "negative step"),
@@ -120,7 +120,8 @@ json_like = st.recursive(
                        json_like, max_size=8),
        st.sampled_from(sorted(codec.KINDS)))
 def test_random_maps_raise_only_codec_errors(table, kind):
-    table = {"v": 1, "kind": kind, "role": "vehicle", "id": 1, "step": 0, **table}
+    table = {"v": codec.SCHEMA_VERSION, "kind": kind, "role": "vehicle", "id": 1, "step": 0,
+             **table}
     with contextlib.suppress(codec.CodecError):
         codec.decode(msgpack.packb(table, use_bin_type=True))
 

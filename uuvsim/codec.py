@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 1
+#: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread).
+SCHEMA_VERSION = 2
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 256 * 1024
 #: Largest number of elements in one array, and of items in one list.
