@@ -13,6 +13,7 @@ in-process and through the processes (supervisor.bench); ``report DIR`` draws a 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import signal
@@ -65,6 +66,16 @@ def _names(text: str) -> list[str]:
         raise argparse.ArgumentTypeError(f"unknown process names {bad or [text]} (use ocean, "
                                          f"leader, channel, vehicles, vehicle-<id>)")
     return names
+
+
+#: Commands that are modules of their own (``supervisor.<name>.main``), with their help line.
+TOOLS = {
+    "reproduce": "paper reproductions and benchmarks, long",
+    "bench": "speed: in-process against processes",
+    "report": "paper-style figures and Table 1 of a run folder",
+    "margin": "the spread of the outer solvers' costs, and the margin of rule (20) it gives",
+    "sweep": "a grid of scenario parameters and seeds, in parallel",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,16 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     rs = sub.add_parser("resume", help="let a run started with 'up --paused' go on")
     rs.add_argument("--run", help="run id (default: the only run going)")
     router.add_parser(sub)
-    sub.add_parser("reproduce", help="paper reproductions and benchmarks (long; see --help)",
-                   add_help=False)
-    sub.add_parser("bench", help="speed: in-process against processes (see --help)",
-                   add_help=False)
-    sub.add_parser("report", help="paper-style figures and Table 1 of a run folder (see "
-                                  "--help)", add_help=False)
-    sub.add_parser("margin", help="the spread of the outer solvers' costs, and the margin of "
-                                  "rule (20) it gives (see --help)", add_help=False)
-    sub.add_parser("sweep", help="a grid of scenario parameters and seeds, in parallel (see "
-                                 "--help)", add_help=False)
+    for name, text in TOOLS.items():   # listed here; each parses its own arguments
+        sub.add_parser(name, help=f"{text} (see --help)", add_help=False)
     return p
 
 
@@ -298,30 +301,9 @@ def _wait_done(b: bus.Bus, action: str, target: int, scheduled: dict) -> dict:
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["reproduce"]:
-        from supervisor import reproduce
-
-        reproduce.main(argv[1:])
-        return
-    if argv[:1] == ["bench"]:
-        from supervisor import bench
-
-        bench.main(argv[1:])
-        return
-    if argv[:1] == ["report"]:
-        from supervisor import report
-
-        report.main(argv[1:])
-        return
-    if argv[:1] == ["margin"]:
-        from supervisor import margin
-
-        margin.main(argv[1:])
-        return
-    if argv[:1] == ["sweep"]:
-        from supervisor import sweep
-
-        sweep.main(argv[1:])
+    if argv[:1] and argv[0] in TOOLS:
+        # imported on demand: matplotlib, dask and the like load only for the tool that needs them
+        importlib.import_module(f"supervisor.{argv[0]}").main(argv[1:])
         return
     p = build_parser()
     args = p.parse_args(argv)
