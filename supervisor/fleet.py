@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uuvsim import access, topics
+from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
@@ -167,7 +168,7 @@ class Fleet:
                     "supervisor_pid": os.getpid(),
                     "children": {c.name: c.popen.pid for c in self.children.values()},
                     "retired": [c.popen.pid for c in self.retired]}
-        _write_json(self.out_dir / "processes.json", data)
+        write_json(self.out_dir / "processes.json", data)
 
     # --- faults ------------------------------------------------------------------------------
 
@@ -326,12 +327,6 @@ class Fleet:
                 c.popen.wait()
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
-
-
 # --- the registry of running supervisors ----------------------------------------------------
 
 
@@ -345,7 +340,7 @@ def registry_dir() -> Path:
 def register(run_id: str, endpoint: str, out_dir: Path,
              credentials: Path | None = None) -> Path:
     path = registry_dir() / f"{run_id}.json"
-    _write_json(path, {"run": run_id, "endpoint": endpoint, "pid": os.getpid(),
+    write_json(path, {"run": run_id, "endpoint": endpoint, "pid": os.getpid(),
                        "out": str(out_dir.resolve()),
                        "credentials": None if credentials is None else str(credentials)})
     return path

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from uuvsim import model
+from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
 SCHEMA = 1
@@ -201,11 +201,7 @@ def _stats(values: list[float]) -> dict | None:
 
 
 def write(summary: dict, out_dir: Path) -> Path:
-    path = Path(out_dir) / "summary.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return write_json(Path(out_dir) / "summary.json", summary)
 
 
 def table(summary: dict) -> str:

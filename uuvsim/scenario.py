@@ -22,6 +22,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
+from uuvsim import files
+
 Vec5 = tuple[float, float, float, float, float]
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
@@ -795,7 +797,7 @@ def load(name_or_path: str, settings: dict[str, object] | None = None) -> Scenar
     path = resolve(name_or_path)
     table, sources = _load_table(path)
     for key, value in (settings or {}).items():
-        _set(table, sources, key, value)
+        table = _set(table, sources, key, value)
     return from_dict(table, str(path), sources)
 
 
@@ -803,22 +805,21 @@ def load(name_or_path: str, settings: dict[str, object] | None = None) -> Scenar
 SET_SOURCE = "--set"
 
 
-def _set(table: dict, sources: dict, key: str, value) -> None:
-    """``table[a][b][c] = value`` for the dotted key ``a.b.c``."""
+def _set(table: dict, sources: dict, key: str, value) -> dict:
+    """The table with ``a.b.c = value`` merged in (as a file that said it would be: _merge)."""
     parts = key.split(".")
     if not all(parts):
         raise ScenarioError(f"{SET_SOURCE} {key}: not a dotted key (like controller.hbar)")
     where = table
     for n, part in enumerate(parts[:-1]):
-        where = where.setdefault(part, {})
+        where = where.get(part, {})
         if not isinstance(where, dict):
             inner = ".".join(parts[:n + 1])
             raise ScenarioError(f"{SET_SOURCE} {key}: {inner} is not a table (an array of "
                                 f"tables or a value: edit the scenario file instead)")
-    where[parts[-1]] = value
-    for known in [k for k in sources if k[:len(parts)] == tuple(parts)]:
-        del sources[known]
-    sources[tuple(parts)] = SET_SOURCE
+    for part in reversed(parts):
+        value = {part: value}
+    return _merge(table, value, SET_SOURCE, sources)
 
 
 def parse_setting(text: str) -> tuple[str, list]:
@@ -873,11 +874,7 @@ def to_dict(scenario: Scenario) -> dict:
 
 def write_json(scenario: Scenario, path: Path) -> Path:
     """Writes the resolved scenario (every value, no ``extends``) as JSON: ``load`` reads it."""
-    path = Path(path)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(to_dict(scenario), indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return files.write_json(path, to_dict(scenario))
 
 
 #: Keys of a summary's fault entry that are not the scenario's (``[[faults]]``).
