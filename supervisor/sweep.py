@@ -42,6 +42,7 @@ import pyarrow.parquet as pq
 from supervisor import inprocess
 from supervisor import summary as summary_mod
 from uuvsim import node, scenario
+from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
 #: How long ``--cluster`` tries to reach its scheduler (s).
@@ -152,9 +153,10 @@ class Progress:
         self.start = time.monotonic()
         self.done = 0
 
-    def show(self, running: int, last: str = "") -> None:
+    def show(self, last: str = "") -> None:
         elapsed = time.monotonic() - self.start
         left = self.total - self.done
+        running = min(left, self.workers)
         eta = (f"ETA {_clock(elapsed / self.done * left)}" if self.done and left
                else "ETA -" if left else f"took {_clock(elapsed)}")
         width = 24
@@ -191,33 +193,32 @@ def execute(cases: list[dict], folder: Path, jobs: int, cluster: str | None = No
             with contextlib.suppress(ValueError):
                 records[case["id"]] = json.loads(path.read_text("utf-8"))
     todo = [c for c in cases if c["id"] not in records]
-    if not todo:
-        print(f"all {len(cases)} cases are done already (in {done_dir}): nothing to run",
-              file=sys.stderr)
-        return [{**records[c["id"]], "params": c["params"]} for c in cases]
     progress = progress or Progress(len(cases), jobs)
     progress.done = len(cases) - len(todo)
 
     def finished(record: dict) -> None:
-        path = done_dir / f"{record['id']}.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-        tmp.replace(path)
+        write_json(done_dir / f"{record['id']}.json", record, indent=1)
         records[record["id"]] = record
         progress.done += 1
         label = ", ".join(f"{k}={_cell(v)}" for k, v in record["params"].items())
-        progress.show(min(len(cases) - progress.done, progress.workers),
-                      f"{label}{', ' if label else ''}seed {record['seed']}")
+        progress.show(f"{label}{', ' if label else ''}seed {record['seed']}")
 
-    progress.show(min(len(todo), progress.workers))
-    try:
-        (_on_cluster if cluster else _on_cores)(todo, jobs, cluster, finished)
-    finally:
-        progress.close()
+    if not todo:
+        print(f"all {len(cases)} cases are done already (in {done_dir}): nothing to run",
+              file=sys.stderr)
+    else:
+        progress.show()
+        try:
+            if cluster:
+                _on_cluster(todo, cluster, finished)
+            else:
+                _on_cores(todo, jobs, finished)
+        finally:
+            progress.close()
     return [{**records[c["id"]], "params": c["params"]} for c in cases]
 
 
-def _on_cores(todo: list[dict], jobs: int, _cluster, finished: Callable[[dict], None]) -> None:
+def _on_cores(todo: list[dict], jobs: int, finished: Callable[[dict], None]) -> None:
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
         futures = [pool.submit(run_case, c) for c in todo]
@@ -230,8 +231,7 @@ def _on_cores(todo: list[dict], jobs: int, _cluster, finished: Callable[[dict], 
             raise
 
 
-def _on_cluster(todo: list[dict], _jobs, address: str,
-                finished: Callable[[dict], None]) -> None:
+def _on_cluster(todo: list[dict], address: str, finished: Callable[[dict], None]) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
