@@ -23,6 +23,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from supervisor import summary as summary_mod
@@ -102,24 +104,15 @@ class Run:
         self.delays: list[int] = []
         for i in (LEADER_ID, *self.ids):
             part = table.filter(node_ids == i)
-            cols = {}
-            for name in part.column_names:
-                if name in ("received_from", "delay_steps"):
-                    continue
-                col = part[name]
-                cols[name] = (col.to_numpy(zero_copy_only=False) if col.null_count == 0
-                              else np.array(col.to_pylist(), dtype=object))
-            self.rows[i] = cols
+            self.rows[i] = {name: _numbers(part[name]) for name in part.column_names
+                            if name not in ("received_from", "delay_steps")}
             if i != LEADER_ID:
                 self.delays += [d for ds in part["delay_steps"].to_pylist() for d in ds]
         self.t = self.rows[LEADER_ID]["t_s"]
 
     def floats(self, i: int, name: str) -> np.ndarray:
         """Column ``name`` of node i as floats (NaN where the run has no value)."""
-        col = self.rows[i][name]
-        if col.dtype == object:
-            return np.array([np.nan if v is None else v for v in col], dtype=float)
-        return col.astype(float)
+        return self.rows[i][name].astype(float)
 
     def slot(self, i: int, name: str) -> np.ndarray:
         """Component ``name`` of follower i's target eta_0 + Delta_i over the run."""
@@ -130,6 +123,16 @@ class Run:
         """The error bound drawn: the paper's for its scenarios, else the settle threshold."""
         return summary_mod.PAPER_ERROR_BOUND_M.get(self.scenario.name,
                                                    summary_mod.SETTLED_BELOW_M)
+
+
+def _numbers(col: pa.ChunkedArray) -> np.ndarray:
+    """A column as numpy: a flag as bool (null: False, no command applied), a number as float
+    with NaN for null when it has nulls."""
+    if pa.types.is_boolean(col.type):
+        return pc.fill_null(col, False).to_numpy(zero_copy_only=False)
+    if col.null_count:
+        col = col.cast(pa.float64())
+    return col.to_numpy(zero_copy_only=False)
 
 
 def _figure(rows: int, cols: int = 1, **kw):
@@ -206,8 +209,7 @@ def fig_triggers(run: Run):
     fig, axes = _figure(len(run.ids), sharex=True)
     h_max = run.scenario.controller.h_max
     for ax, i in zip(axes[:, 0], run.ids, strict=True):
-        trig = run.rows[i]["triggered"]
-        hit = np.array([bool(v) for v in trig])
+        hit = run.rows[i]["triggered"]
         interval = run.floats(i, "interval")
         ax.vlines(run.t[hit], 0, interval[hit], color=_rgb(i), lw=0.8)
         ax.plot(run.t[hit], interval[hit], "o", color=_rgb(i), ms=2.5)
@@ -299,7 +301,7 @@ def margin_stats(run: Run) -> dict:
     settle = run.t >= summary_mod.SETTLE_S - 1e-9
     v1, chosen, hmax = [], [], []
     for i in run.ids:
-        hit = np.array([bool(v) for v in run.rows[i]["triggered"]]) & settle
+        hit = run.rows[i]["triggered"] & settle
         v1.append(run.floats(i, "cost_v1")[hit])
         chosen.append(run.floats(i, "cost_chosen")[hit])
         hmax.append(run.floats(i, "cost_hmax")[hit])
