@@ -43,6 +43,11 @@ def spreads(controller, starts: int, kick: float, rng: np.random.Generator) -> d
     c = controller.config
     h_max = controller.h_max
     dnu_max = np.asarray(c.dnu_max)
+    # the same starts for both solvers: the run's plan, a cold start, the plan kicked
+    base = plan if plan is not None else np.tile(nu_prev, (c.horizon, 1))
+    guesses = [plan, None] + [
+        base + np.cumsum(rng.uniform(-1, 1, size=base.shape) * kick * dnu_max, axis=0)
+        for _ in range(max(0, starts - 2))]
     values = {1: [], h_max: []}
     by_solver = {}
     for solver in ("gauss-newton", "ipopt"):
@@ -51,11 +56,6 @@ def spreads(controller, starts: int, kick: float, rng: np.random.Generator) -> d
         outer = OuterNmpc(cfg, controller.dt, controller.offset,
                           [controller.offsets[j] for j in controller.followers_heard],
                           h_max=h_max)
-        guesses = [plan, None]
-        for _ in range(max(0, starts - 2)):
-            base = plan if plan is not None else np.tile(nu_prev, (c.horizon, 1))
-            steps = rng.uniform(-1, 1, size=base.shape) * kick * dnu_max
-            guesses.append(base + np.cumsum(steps, axis=0))
         for guess in guesses[:starts]:
             x0 = outer.initial_guess(eta, nu_prev, guess)
             for h in values:
@@ -75,13 +75,7 @@ def spreads(controller, starts: int, kick: float, rng: np.random.Generator) -> d
 
 def measure(sc, at_s: float, starts: int, kick: float) -> dict:
     controllers: dict = {}
-    stop_step = int(round(at_s / sc.dt_s))
-    steps = [0]
-
-    def on_step(rec: inprocess.StepRecord) -> None:
-        steps[0] = rec.k + 1
-
-    inprocess.run(sc, on_step, stop=lambda: steps[0] >= stop_step, controllers=controllers)
+    inprocess.run(scenario.with_overrides(sc, duration_s=at_s), controllers=controllers)
     rng = np.random.default_rng([sc.seed, SEED_STARTS])
     per = {i: spreads(ctrl, starts, kick, rng) for i, ctrl in sorted(controllers.items())
            if ctrl.last_problem is not None}
