@@ -87,7 +87,6 @@ class DrmpcController:
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
         self.started = False
-        self.last_costs = np.full(3, np.nan)
         self.last_problem = None
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
                          "outer_solves": 0, "outer_by_ipopt": 0}
@@ -153,14 +152,14 @@ class DrmpcController:
             self.table.receive([p.leader for p in packets if p.sender in self.senders
                                 and p.leader is not None and p.leader.sender == LEADER_ID])
         packet, triggered, fallback = None, False, False
-        self.last_costs = np.full(3, np.nan)
+        costs = np.full(3, np.nan)
         outer_ms = 0.0
         if k >= self.next_trigger:
             t0 = time.perf_counter()
             ref = self.leader_reference(k, eta[model.PSI])
             if ref is not None:
                 triggered = True
-                packet, fallback = self._trigger(k, eta, nu, ref)
+                packet, fallback, costs = self._trigger(k, eta, nu, ref)
             outer_ms = 1e3 * (time.perf_counter() - t0)
         t0 = time.perf_counter()
         tau, inner_failed, nu_ref = self._inner(k, eta, nu)
@@ -169,14 +168,16 @@ class DrmpcController:
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
                           disturbance=self._disturbance(), solve_ms=(outer_ms, inner_ms),
-                          costs=self.last_costs)
+                          costs=costs)
 
     def _disturbance(self) -> np.ndarray:
         if not self.config.feso.enabled:
             return np.zeros(model.DOF)
         return self.feso.body_disturbance()
 
-    def _trigger(self, k: int, eta, nu, ref) -> tuple[Packet, bool]:
+    def _trigger(self, k: int, eta, nu, ref) -> tuple[Packet, bool, np.ndarray]:
+        """Solves the outer problem and picks H*: the packet, whether it fell back, and the
+        costs rule (20) compared (StepOutput.costs)."""
         c = self.config
         nbs = self.neighbour_predictions(k, eta[model.PSI])
         nb_eta = [None if nb is None else nb[0] for nb in nbs]
@@ -208,9 +209,8 @@ class DrmpcController:
         chosen = outer.choose_interval({h: s.cost for h, s in solutions.items()},
                                        c.trigger_tolerance_abs, c.trigger_tolerance_rel)
         best = solutions[chosen]
-        self.last_costs = np.array([solutions[1].cost, best.cost,
-                                    solutions[self.h_max].cost if self.h_max in solutions
-                                    else np.nan])
+        costs = np.array([solutions[1].cost, best.cost,
+                          solutions[self.h_max].cost if self.h_max in solutions else np.nan])
         fallback = not best.ok
         if fallback:
             self.counters["outer_fallbacks"] += 1
@@ -225,7 +225,7 @@ class DrmpcController:
         self.counters["broadcasts"] += 1
         relayed = self.table.newest.get(LEADER_ID) if c.relay_leader else None
         return Packet(sender=self.ident, sent_step=k, interval=chosen, eta=eta_plan,
-                      nu=nu_plan, leader=relayed), fallback
+                      nu=nu_plan, leader=relayed), fallback, costs
 
     def _shifted_plan(self, k: int) -> np.ndarray | None:
         """The previous plan shifted to step k, its last velocity held (eq. 30's candidate)."""
