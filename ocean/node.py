@@ -53,7 +53,7 @@ def run(args, scenario: Scenario, log) -> int:
     window = node.StepWindow(scenario, args.start_step)
     holds: set[int] = set()  # vehicles being restarted, that the clock waits for
     #: Steps the clock waits at for the supervisor's faults, and those it has carried out.
-    fault_steps: set[int] = set(args.hold_at)
+    fault_steps: set[int] = set(args.hold_at) | ({topics.PAUSE_STEP} if args.paused else set())
     done: set[int] = set()
     with node.connect(args, ROLE, 0, log) as b:
 
@@ -146,11 +146,13 @@ def run(args, scenario: Scenario, log) -> int:
                                   codec.Clock(t_s=(k - 1) * scenario.dt_s))
                 return True
 
-            if args.paused and k == topics.PAUSE_STEP and args.realtime is None:
+            # a paused run is a hold for the supervisor, like a fault's, with no time limit
+            paused = args.paused and k == topics.PAUSE_STEP
+            if paused:
                 log.info("paused at step %d until the supervisor resumes the run", k)
-                hold(lambda k=k: k in done or bool(stop), timeout_s=None)
             if (k in fault_steps and args.realtime is None
-                    and not hold(lambda k=k: k in done or bool(stop))):
+                    and not hold(lambda k=k: k in done or bool(stop),
+                                 timeout_s=None if paused else node.START_TIMEOUT_S)):
                 log.warning("step %d: the supervisor did not carry out its fault within %.0f s: "
                             "going on", k, node.START_TIMEOUT_S)
             if holds and not hold(lambda: not holds or bool(stop)):

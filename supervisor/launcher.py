@@ -236,13 +236,12 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                   only: set[str] | None = None, paused: bool = False) -> tuple[dict, int]:
     """Runs the fleet as processes; returns (summary, exit status).
 
-    ``paused``: the ocean holds the clock at topics.PAUSE_STEP until ``supervisor resume``.
-
     The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
     the channel dies (status 1). A vehicle that dies unexpectedly is logged and the run goes on
     without it (status 1 at the end); the leader likewise. ``only``: the names of the
     processes to start (None: all); the others are someone else's (other hosts), and the run
-    ends when the ocean's last plant message has come.
+    ends when the ocean's last plant message has come. ``paused``: the ocean holds the clock at
+    topics.PAUSE_STEP until ``supervisor resume``.
     """
     start = time.perf_counter()
     router = own_credentials = None
