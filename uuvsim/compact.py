@@ -1,0 +1,195 @@
+"""The compact on-the-wire prediction packet of the acoustic link model (pure: numpy, struct).
+
+The uniform channel carries :class:`~uuvsim.codec.Packet` as it is, float64 (its size:
+:func:`float64_bytes`). Over the acoustic model a packet goes as a modem frame of a few dozen
+bytes, whose length sets its airtime. What is sent (little-endian):
+
+- a 5-byte header: sender (u8), ``sent_step`` modulo 2^16 (u16: the receiver takes the latest
+  step at or before its own with that residue, so delays up to 65535 steps are read back
+  exactly), ``interval`` (u8), flags (u8; bit 0: a relayed leader packet follows);
+- eta(0 | t): the sender's pose when it sent, 5 x int32: positions in units of
+  :data:`POSITION_LSB_M`, angles of :data:`ANGLE_LSB_RAD` (range about +-214 km, +-341 turns);
+- nu(0 | t), 5 x int16 in units of :data:`VELOCITY_LSB` (m/s, rad/s; range +-3.2767), then
+  every step of the plan nu(s) - nu(s-1), s = 1..N-1, as 5 x int8 in units of dnu_max / 126
+  per component (the outer NMPC bounds each step's change by dnu_max, eq. 19), quantised with
+  error feedback (each difference is taken from the value the receiver rebuilds, so the
+  rounding does not add up: every nu(s) is within half a unit of the plan);
+- a bitmap of ceil(N / 8) bytes: bit s - 1 set when a correction of eta(s) follows;
+- the corrections, 5 x int16 each: positions in :data:`CORRECTION_LSB_M`, angles in
+  :data:`CORRECTION_LSB_RAD` (range +-3.2767 m, +-0.32767 rad);
+- with the relay flag, the leader's packet in the same form (no relay of its own).
+
+The receiver rebuilds eta(s | t) from eta(0 | t) with the outer loop's own prediction model f1,
+eta(s) = eta(s-1) + T J(eta(s-1)) nu(s-1) (eq. 17), plus the correction where one is sent. The
+sender runs the same reconstruction and sends a correction wherever the rebuilt eta(s) is more
+than :data:`CORRECTION_THRESHOLD_M` or :data:`CORRECTION_THRESHOLD_RAD` off its own, so no
+rebuilt pose is ever further off than that (plus half a unit). A follower's prediction obeys f1,
+so only the rounding of nu drifts it and it needs few corrections; the leader's reference does
+not obey f1 where its path turns a corner (the pitch jumps where the spiral meets the line), and
+gets a correction there. For N = 15: 107 bytes with no correction (214 with the relay),
+against 1245 as float64 (measured sizes: README "Acoustic channel").
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from uuvsim import model
+from uuvsim.codec import Packet
+
+#: Resolution of the positions of eta(0) (m), its angles (rad), and of nu(0) (m/s, rad/s).
+POSITION_LSB_M = 1e-4
+ANGLE_LSB_RAD = 1e-6
+VELOCITY_LSB = 1e-4
+#: The largest |nu| component a packet can carry (m/s or rad/s).
+NU_LIMIT = 32767 * VELOCITY_LSB
+#: Units of the corrections of eta(s), and how far off a rebuilt eta(s) may be before one is sent.
+CORRECTION_LSB_M = 1e-4
+CORRECTION_LSB_RAD = 1e-5
+CORRECTION_THRESHOLD_M = 5e-3
+CORRECTION_THRESHOLD_RAD = 1e-3
+#: dnu_max spans this many units of the int8 differences (127 leaves half a unit for the
+#: error feedback).
+DELTA_STEPS = 126
+#: The largest interval (steps) the header can carry.
+INTERVAL_LIMIT = 255
+_HEADER = struct.Struct("<BHBB")
+_POSE = struct.Struct("<5i")
+_NU0 = struct.Struct("<5h")
+_RELAY = 0x01
+_POSE_LSB = np.array([POSITION_LSB_M] * 3 + [ANGLE_LSB_RAD] * 2)
+_CORRECTION_LSB = np.array([CORRECTION_LSB_M] * 3 + [CORRECTION_LSB_RAD] * 2)
+_THRESHOLD = np.array([CORRECTION_THRESHOLD_M] * 3 + [CORRECTION_THRESHOLD_RAD] * 2)
+_CORRECTION = struct.Struct("<5h")
+_INT32 = 2 ** 31 - 1
+
+
+class CompactError(ValueError):
+    """A packet that the compact format cannot carry (a value out of its range)."""
+
+
+def size(horizon: int, relay: bool = False, corrections: int = 0) -> int:
+    """Bytes of a compact packet of horizon N with ``corrections`` corrections of eta (and a
+    relayed leader packet with none when ``relay``)."""
+    one = _HEADER.size + _POSE.size + _NU0.size + model.DOF * (horizon - 1) + _bitmap(horizon)
+    return one + _CORRECTION.size * corrections + (one if relay else 0)
+
+
+def _bitmap(horizon: int) -> int:
+    return (horizon + 7) // 8
+
+
+def float64_bytes(packet: Packet) -> int:
+    """Bytes of the packet as the uniform model carries it: its arrays as float64 and the same
+    5-byte header (plus the relayed leader packet's)."""
+    own = _HEADER.size + 8 * (packet.eta.size + packet.nu.size)
+    return own + (float64_bytes(packet.leader) if packet.leader is not None else 0)
+
+
+def _quantise(values: np.ndarray, lsb, limit: int, what: str, sender: int) -> np.ndarray:
+    q = np.rint(np.asarray(values) / lsb)
+    if np.any(np.abs(q) > limit):
+        raise CompactError(f"packet of {sender}: {what} {np.asarray(values).tolist()} out of the "
+                           f"compact format's range (+-{limit} x {lsb})")
+    return q.astype(np.int64)
+
+
+def _rebuild_nu(nu0_units: np.ndarray, deltas: np.ndarray, delta_lsb: np.ndarray) -> np.ndarray:
+    """nu(s), s = 0..N-1, as the receiver rebuilds it from nu(0) (in units) and the differences."""
+    nu0 = np.asarray(nu0_units, dtype=float) * VELOCITY_LSB
+    return np.vstack([nu0, nu0 + np.cumsum(deltas * delta_lsb, axis=0)])
+
+
+class CompactCodec:
+    """Encodes and rebuilds the prediction packets of one scenario: horizon N, period T (s)
+    and the outer loop's dnu_max (which sets the units of the differences)."""
+
+    def __init__(self, horizon: int, dt: float, dnu_max):
+        self.horizon, self.dt = horizon, dt
+        self.delta_lsb = np.asarray(dnu_max, dtype=float) / DELTA_STEPS
+        self.bytes = size(horizon)
+
+    def encode(self, packet: Packet) -> bytes:
+        """The modem frame of ``packet`` (see the module docstring)."""
+        if not 0 <= packet.sender <= 255 or not 1 <= packet.interval <= INTERVAL_LIMIT:
+            raise CompactError(f"packet of {packet.sender}: sender or interval "
+                               f"{packet.interval} out of range")
+        if packet.nu.shape[0] != self.horizon or packet.eta.shape[0] != self.horizon + 1:
+            raise CompactError(f"packet of {packet.sender}: horizon {packet.nu.shape[0]}, "
+                               f"expected {self.horizon}")
+        flags = _RELAY if packet.leader is not None else 0
+        pose = _quantise(packet.eta[0], _POSE_LSB, _INT32, "eta(0)", packet.sender)
+        nu0 = _quantise(packet.nu[0], VELOCITY_LSB, 32767, "nu(0)", packet.sender)
+        rebuilt = nu0 * VELOCITY_LSB
+        deltas = np.empty((self.horizon - 1, model.DOF), dtype=np.int64)
+        for s in range(1, self.horizon):   # error feedback: from what the receiver holds
+            deltas[s - 1] = _quantise(packet.nu[s] - rebuilt, self.delta_lsb, 127,
+                                      f"nu({s}) - nu({s - 1})", packet.sender)
+            rebuilt = rebuilt + deltas[s - 1] * self.delta_lsb
+        nu = _rebuild_nu(nu0, deltas, self.delta_lsb)
+        eta = pose * _POSE_LSB
+        bits, corrections = 0, []
+        for s in range(1, self.horizon + 1):   # the receiver's f1, corrected where it drifts
+            eta = np.array(model.euler_eta(eta, nu[s - 1], self.dt))
+            off = packet.eta[s] - eta
+            if np.any(np.abs(off) > _THRESHOLD):
+                q = _quantise(off, _CORRECTION_LSB, 32767, f"the correction of eta({s})",
+                              packet.sender)
+                eta = eta + q * _CORRECTION_LSB
+                bits |= 1 << (s - 1)
+                corrections.append(_CORRECTION.pack(*q))
+        out = (_HEADER.pack(packet.sender, packet.sent_step % 65536, packet.interval, flags)
+               + _POSE.pack(*pose) + _NU0.pack(*nu0) + deltas.astype("<i1").tobytes()
+               + bits.to_bytes(_bitmap(self.horizon), "little") + b"".join(corrections))
+        if packet.leader is not None:
+            if packet.leader.leader is not None:
+                raise CompactError("a relayed packet carries no relay of its own")
+            out += self.encode(packet.leader)
+        return out
+
+    def decode(self, frame: bytes, step: int) -> Packet:
+        """The packet a receiver rebuilds at ``step`` from ``frame``."""
+        packet, used = self._decode_one(frame, 0, step, relayed=False)
+        if used != len(frame):
+            raise CompactError(f"frame of {len(frame)} bytes: {len(frame) - used} left over")
+        return packet
+
+    def _decode_one(self, frame: bytes, at: int, step: int,
+                    relayed: bool) -> tuple[Packet, int]:
+        if len(frame) - at < self.bytes:
+            raise CompactError(f"frame too short: {len(frame) - at} bytes, expected at least "
+                               f"{self.bytes}")
+        sender, residue, interval, flags = _HEADER.unpack_from(frame, at)
+        at += _HEADER.size
+        eta0 = np.array(_POSE.unpack_from(frame, at), dtype=float) * _POSE_LSB
+        at += _POSE.size
+        nu0_units = np.array(_NU0.unpack_from(frame, at), dtype=np.int64)
+        at += _NU0.size
+        n = self.horizon - 1
+        deltas = np.frombuffer(frame, dtype="<i1", count=model.DOF * n, offset=at)
+        at += model.DOF * n
+        nu = _rebuild_nu(nu0_units, deltas.reshape(n, model.DOF), self.delta_lsb)
+        nb = _bitmap(self.horizon)
+        bits = int.from_bytes(frame[at:at + nb], "little")
+        at += nb
+        if bits >> self.horizon:
+            raise CompactError(f"correction bitmap {bits:#x}: steps beyond the horizon")
+        if len(frame) - at < _CORRECTION.size * bits.bit_count():
+            raise CompactError(f"frame too short for {bits.bit_count()} corrections")
+        eta = np.empty((self.horizon + 1, model.DOF))
+        eta[0] = eta0
+        for s in range(1, self.horizon + 1):
+            eta[s] = model.euler_eta(eta[s - 1], nu[s - 1], self.dt)
+            if bits >> (s - 1) & 1:
+                eta[s] += np.array(_CORRECTION.unpack_from(frame, at)) * _CORRECTION_LSB
+                at += _CORRECTION.size
+        leader = None
+        if flags & _RELAY:
+            if relayed:
+                raise CompactError("a relayed packet carries no relay of its own")
+            leader, at = self._decode_one(frame, at, step, relayed=True)
+        sent_step = step - ((step - residue) % 65536)
+        return Packet(sender=sender, sent_step=sent_step, interval=interval, eta=eta, nu=nu,
+                      leader=leader), at
