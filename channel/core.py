@@ -1,32 +1,35 @@
 """The acoustic channel between the UUVs (pure core of the channel process).
 
-A packet broadcast by UUV_j at step k reaches each UUV_i with an edge j -> i at step k + d,
-1 <= min_delay <= d <= T_max (paper: delays are bounded integer multiples of T), unless it is
-lost (Bernoulli), or falls into a scheduled outage of its link or of one of its ends. Every
-link has its own generator seeded from (scenario seed, j, i) and draws the loss and the delay of
-every packet, so a run does not depend on the order packets are submitted in, nor on which
-other links carry traffic. A packet older than T_max on arrival is dropped as stale. The
-receiver keeps only the newest packet per sender (vehicle.neighbours).
+Two link models share the routing, the outages, the packet format and the counting here
+(``channel.model``, docs/architecture.md section 3):
+
+- :class:`UniformChannel`, the paper's: a packet broadcast by UUV_j at step k reaches each UUV_i
+  with an edge j -> i at step k + d, 1 <= min_delay <= d <= T_max (delays are bounded integer
+  multiples of T), unless it is lost (Bernoulli) or falls into a scheduled outage of its link
+  or of one of its ends. Every link has its own generator seeded from (scenario seed, j, i)
+  and draws the loss and the delay of every packet, so a run does not depend on the order
+  packets are submitted in, nor on which other links carry traffic. A packet older than T_max
+  on arrival is dropped as stale.
+- :class:`channel.physical.PhysicalChannel`: range, airtime, SNR, collisions, half-duplex and
+  a MAC (``model = "acoustic"``).
+
+:func:`make` builds the scenario's. Per step the runner calls ``set_positions(k, ...)`` (the
+physical model needs them), ``submit(k, packet)`` for every broadcast of step k, then
+``deliver(k + 1)``. The receiver keeps only the newest packet per sender (vehicle.neighbours).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from uuvsim.codec import Delivery, Packet
-from uuvsim.scenario import Scenario
+from uuvsim.codec import ChannelTotals, Delivery, LinkEvent, Packet
+from uuvsim.compact import CompactCodec, float64_bytes
+from uuvsim.scenario import LEADER_ID, Scenario
 
 SEED_LINKS = 3
-
-
-@dataclass
-class LinkStats:
-    sent: int = 0
-    delivered: int = 0
-    dropped: int = 0
-    stale: int = 0
 
 
 @dataclass(order=True)
@@ -49,20 +52,27 @@ class UniformDelay:
         return int(rng.integers(self.min_delay, self.t_max + 1))
 
 
-class AcousticChannel:
-    """Routing by the scenario's directed graph, with per-link delay and loss."""
+def link_rng(scenario: Scenario, j: int, i: int) -> np.random.Generator:
+    """The generator of the link j -> i: its own stream, seeded from (seed, j, i)."""
+    return np.random.Generator(np.random.PCG64(
+        np.random.SeedSequence([scenario.seed, SEED_LINKS, j, i])))
 
-    def __init__(self, scenario: Scenario, delay_model=None):
+
+class Channel:
+    """What both link models share: the graph, the outages, the packet format, the counts."""
+
+    def __init__(self, scenario: Scenario):
         cfg = scenario.channel
+        self.scenario = scenario
         self.t_max = cfg.t_max
         self.loss = cfg.loss
-        self.delay_model = delay_model or UniformDelay(cfg.min_delay, cfg.t_max)
-        self.listeners = {j: scenario.listeners(j) for j in (0, *scenario.follower_ids)}
-        self.rngs = {(j, i): np.random.Generator(np.random.PCG64(
-            np.random.SeedSequence([scenario.seed, SEED_LINKS, j, i])))
-            for j, i in scenario.fleet.edges}
-        self.stats = {edge: LinkStats() for edge in scenario.fleet.edges}
-        self._flight: list[_InFlight] = []
+        self.nodes = (LEADER_ID, *scenario.follower_ids)
+        self.listeners = {j: scenario.listeners(j) for j in self.nodes}
+        self.codec = (CompactCodec(scenario.controller.horizon, scenario.dt_s,
+                                   scenario.controller.dnu_max)
+                      if cfg.packet == "compact" else None)
+        self._counts = {f.name: f.default for f in dataclasses.fields(ChannelTotals)}
+        self._events: list[LinkEvent] = []
         dt = scenario.dt_s
         #: (first step, end step, link or None, node or None) of every scheduled outage.
         self.outages = [(f.step(dt), f.end_step(dt), f.link, None if f.link else f.target)
@@ -73,6 +83,63 @@ class AcousticChannel:
         return any(start <= k < end and (link == (j, i) or node in (j, i))
                    for start, end, link, node in self.outages)
 
+    def set_positions(self, k: int, positions: dict[int, np.ndarray]) -> None:
+        """The followers' NED positions (m) at step k; the uniform model does not need them."""
+
+    def frame(self, packet: Packet) -> tuple[bytes | Packet, int]:
+        """What goes on the medium for ``packet`` (a compact frame, or the packet itself) and
+        its length in bytes."""
+        if self.codec is None:
+            return packet, float64_bytes(packet)
+        raw = self.codec.encode(packet)
+        rebuilt = self.codec.decode(raw, packet.sent_step)
+        for a, b in ((packet, rebuilt), (packet.leader, rebuilt.leader)):
+            if a is not None:
+                off = np.abs(b.eta - a.eta)
+                c = self._counts
+                c["rebuilt_error_m"] = max(c["rebuilt_error_m"], float(off[:, :3].max()))
+                c["rebuilt_error_rad"] = max(c["rebuilt_error_rad"], float(off[:, 3:].max()))
+        return raw, len(raw)
+
+    def received(self, frame: bytes | Packet, step: int) -> Packet:
+        """The packet a receiver gets at ``step`` from ``frame``."""
+        return frame if self.codec is None else self.codec.decode(frame, step)
+
+    def _count(self, **add: int) -> None:
+        for name, n in add.items():
+            self._counts[name] += n
+
+    def _settle(self, sender: int, receiver: int, sent_step: int, outcome: str, step: int,
+                range_m: float | None = None, snr_db: float | None = None) -> None:
+        """Counts the fate of one packet copy and keeps its event for the next report."""
+        delay = step - sent_step if outcome == "delivered" else 0
+        self._counts[outcome.replace("-", "_")] += 1
+        if outcome == "delivered":
+            self._counts["delay_sum"] += delay
+            self._counts["delay_max"] = max(self._counts["delay_max"], delay)
+        self._events.append(LinkEvent(sender, receiver, sent_step, outcome, delay,
+                                      None if range_m is None else float(range_m),
+                                      None if snr_db is None else float(snr_db)))
+
+    def take_events(self) -> list[LinkEvent]:
+        """The events settled since the last call, in the order they were settled."""
+        out, self._events = self._events, []
+        return out
+
+    def totals(self) -> ChannelTotals:
+        return ChannelTotals(**self._counts)
+
+
+class UniformChannel(Channel):
+    """The paper's channel: routing by the directed graph, per-link uniform delay and loss."""
+
+    def __init__(self, scenario: Scenario, delay_model=None):
+        super().__init__(scenario)
+        cfg = scenario.channel
+        self.delay_model = delay_model or UniformDelay(cfg.min_delay, cfg.t_max)
+        self.rngs = {(j, i): link_rng(scenario, j, i) for j, i in scenario.fleet.edges}
+        self._flight: list[_InFlight] = []
+
     @property
     def in_flight(self) -> int:
         return len(self._flight)
@@ -82,38 +149,52 @@ class AcousticChannel:
 
         Returns how many copies were lost.
         """
+        frame, n_bytes = self.frame(packet)
+        self._count(transmissions=1, bytes_sent=n_bytes)
         lost = 0
         for i in self.listeners.get(packet.sender, ()):
             rng = self.rngs[(packet.sender, i)]
-            stats = self.stats[(packet.sender, i)]
-            stats.sent += 1
+            self._count(sent=1)
             u = rng.random()
             d = self.delay_model.draw(rng)
             if u < self.loss or self.down(k, packet.sender, i):
-                stats.dropped += 1
+                self._settle(packet.sender, i, k, "lost", k)
                 lost += 1
                 continue
-            self._flight.append(_InFlight(k + d, packet.sender, i, k, d, packet))
+            self._flight.append(_InFlight(k + d, packet.sender, i, k, d, frame))
         return lost
 
-    def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], int]:
-        """The packets due at step k per receiver, what was delivered, and how many were stale."""
+    def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], list[LinkEvent]]:
+        """The packets due at step k per receiver, what was delivered, and every event settled
+        since the last call (the losses of the submits before it, then these deliveries)."""
         due = sorted(f for f in self._flight if f.due <= k)
         self._flight = [f for f in self._flight if f.due > k]
         out: dict[int, list[Packet]] = {}
-        deliveries, stale = [], 0
+        deliveries = []
         for f in due:
-            stats = self.stats[(f.sender, f.receiver)]
             if k - f.sent_step > self.t_max:
-                stats.stale += 1
-                stale += 1
+                self._settle(f.sender, f.receiver, f.sent_step, "stale", k)
                 continue
-            stats.delivered += 1
-            out.setdefault(f.receiver, []).append(f.packet)
+            self._settle(f.sender, f.receiver, f.sent_step, "delivered", k)
+            out.setdefault(f.receiver, []).append(self.received(f.packet, k))
             deliveries.append(Delivery(f.sender, f.receiver, k - f.sent_step))
-        return out, deliveries, stale
+        return out, deliveries, self.take_events()
 
-    def totals(self) -> dict[str, int]:
-        return {"sent": sum(s.sent for s in self.stats.values()),
-                "delivered": sum(s.delivered for s in self.stats.values()),
-                "dropped": sum(s.dropped + s.stale for s in self.stats.values())}
+
+def make(scenario: Scenario) -> Channel:
+    """The channel of the scenario's link model."""
+    if scenario.channel.model == "acoustic":
+        from channel.physical import PhysicalChannel  # it builds on this module
+        return PhysicalChannel(scenario)
+    return UniformChannel(scenario)
+
+
+def summary_section(t: ChannelTotals) -> dict:
+    """The summary's ``channel`` section from the channel's totals (both runners)."""
+    return {"sent": t.sent, "delivered": t.delivered, "dropped": t.dropped, "lost": t.lost,
+            "collided": t.collided, "half_duplex": t.half_duplex, "late": t.late,
+            "stale": t.stale, "superseded": t.superseded, "transmissions": t.transmissions,
+            "mean_delay_steps": t.delay_sum / t.delivered if t.delivered else None,
+            "max_delay_steps": t.delay_max if t.delivered else None,
+            "mean_packet_bytes": t.bytes_sent / t.transmissions if t.transmissions else None,
+            "max_rebuilt_error_m": t.rebuilt_error_m, "max_rebuilt_error_rad": t.rebuilt_error_rad}

@@ -4,12 +4,14 @@ It publishes ``rx/i`` of step 0 (empty) at start; then per step k it waits for `
 k from every live sender (the leader and the member vehicles: a restarted vehicle counts from the
 step the ocean gave it, announced on ``control``), submits the packets in sender order, and
 publishes ``rx/i`` of step k + 1 for every follower (possibly empty) and a ``channel`` report
-for the supervisor.
+for the supervisor. The acoustic model needs where everyone is: the channel listens to the
+ocean's ``state/i`` of step k (the same measured pose the vehicles get) before it sends the
+broadcasts of step k.
 """
 
 from __future__ import annotations
 
-from channel.core import AcousticChannel
+from channel import core
 from uuvsim import bus, codec, node, topics
 from uuvsim.scenario import LEADER_ID, Scenario
 
@@ -17,7 +19,8 @@ ROLE = "channel"
 
 
 def run(args, scenario: Scenario, log) -> int:
-    channel = AcousticChannel(scenario)
+    channel = core.make(scenario)
+    positions = scenario.channel.model == "acoustic"
     ids = scenario.follower_ids
     senders = (LEADER_ID, *ids)
     mailbox = bus.Mailbox()
@@ -39,6 +42,9 @@ def run(args, scenario: Scenario, log) -> int:
         b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body),
                     steps=window)
         b.subscribe(topics.CONTROL, on_control)
+        if positions:
+            b.subscribe(topics.STATE, lambda m, i: mailbox.put(topics.STATE, i, m.step,
+                                                                 m.body.eta), steps=window)
         clock = {"step": -1}
 
         def on_clock(m, _i) -> None:
@@ -81,6 +87,15 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("stopped at step %d", k)
                 return 0
             timeout = args.deadline
+            if positions:
+                if not mailbox.wait(lambda k=k: bool(stop) or all(
+                        mailbox.has(topics.STATE, i, k) for i in ids), args.deadline):
+                    log.error("step %d: no state of every follower from the ocean", k)
+                    return 1
+                if stop:
+                    log.info("stopped at step %d", k)
+                    return 0
+                channel.set_positions(k, {i: mailbox.take(topics.STATE, i, k) for i in ids})
             node.report_health(b, k)
             for j in senders:
                 # In lockstep step k's broadcast only (a vehicle that was dropped may still
@@ -96,16 +111,15 @@ def run(args, scenario: Scenario, log) -> int:
                         continue
                     channel.submit(tx.packet.sent_step, tx.packet)
             mailbox.discard_before(k + 1)
-            deliveries, stale = [], 0
+            deliveries, events = [], []
             if k + 1 < scenario.steps:
-                inbox, deliveries, stale = channel.deliver(k + 1)
+                inbox, deliveries, events = channel.deliver(k + 1)
                 for i in ids:
                     b.publish(topics.INBOX, i, k + 1,
                               codec.Inbox(packets=tuple(inbox.get(i, ()))))
-            totals = channel.totals()
             b.publish(topics.CHANNEL, None, k, codec.ChannelReport(
-                sent=totals["sent"], dropped=totals["dropped"], stale=stale,
-                in_flight=channel.in_flight, delivered=tuple(deliveries)))
+                totals=channel.totals(), in_flight=channel.in_flight,
+                delivered=tuple(deliveries), events=tuple(events)))
         node.report_health(b, scenario.steps, final=True)
         log.info("done: %s", channel.totals())
     return 0

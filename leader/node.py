@@ -32,7 +32,8 @@ def run(args, scenario: Scenario, log) -> int:
             if stop:
                 break
             mailbox.discard_before(k + 1)
-            packet = leader_packet(path, k, scenario.controller.horizon, scenario.dt_s)
+            packet = leader_packet(path, k, scenario.controller.horizon, scenario.dt_s,
+                                   scenario.leader.broadcast_every)
             b.publish(topics.TX, LEADER_ID, k, codec.Tx(packet=packet))
             node.report_health(b, k)
             k += 1

@@ -84,7 +84,11 @@ def _yaw_rate(seg: Segment) -> float:
     return -seg.omega if seg.kind == "helix" else 0.0
 
 
-def leader_packet(path: ReferencePath, step: int, horizon: int, dt: float) -> Packet:
-    """The packet UUV_0 broadcasts at every step: its reference over the horizon (interval 1)."""
+def leader_packet(path: ReferencePath, step: int, horizon: int, dt: float,
+                  every: int = 1) -> Packet | None:
+    """The packet UUV_0 broadcasts at ``step``: its reference over the horizon, every
+    ``every`` steps (``leader.broadcast_every``; its interval), else None (nothing sent)."""
+    if step % every:
+        return None
     eta, nu = path.prediction(step, horizon, dt)
-    return Packet(sender=LEADER_ID, sent_step=step, interval=1, eta=eta, nu=nu)
+    return Packet(sender=LEADER_ID, sent_step=step, interval=every, eta=eta, nu=nu)

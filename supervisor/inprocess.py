@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from channel.core import AcousticChannel
+from channel import core as channel_core
 from leader.path import ReferencePath, leader_packet
 from ocean.plant import FleetPlant
 from supervisor.summary import SummaryBuilder
@@ -38,7 +38,9 @@ class StepRecord:
     errors: dict[int, float]
     deliveries: list
     in_flight: int
-    dropped: int
+    #: The channel's running totals and the packet copies it settled for this step's inboxes.
+    totals: object
+    events: list
     #: Followers whose command was not applied at k, and those of them past a deadline (a
     #: stop at this step: the processes' hang).
     silent: tuple[int, ...] = ()
@@ -54,7 +56,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     them afterwards (supervisor.margin)."""
     start = time.perf_counter()
     plant = FleetPlant(scenario)
-    channel = AcousticChannel(scenario)
+    channel = channel_core.make(scenario)
     path = ReferencePath(scenario.leader)
     controllers = {} if controllers is None else controllers
     controllers.update({i: DrmpcController(scenario, i) for i in scenario.follower_ids})
@@ -69,9 +71,12 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
                      if (i := _apply(fault, controllers, fleet, summary, scenario)) is not None)
         fleet.join_due(k)
         running = fleet.running
-        inbox, deliveries, _ = channel.deliver(k)
+        inbox, deliveries, events = channel.deliver(k)
         eta0, _ = path.sample(k * scenario.dt_s)
-        channel.submit(k, leader_packet(path, k, c.horizon, scenario.dt_s))
+        channel.set_positions(k, {i: plant.measurement(i)[0] for i in scenario.follower_ids})
+        packet = leader_packet(path, k, c.horizon, scenario.dt_s, scenario.leader.broadcast_every)
+        if packet is not None:
+            channel.submit(k, packet)
         commands, outputs, truth = {}, {}, {}
         for i in sorted(running):
             eta, nu = plant.measurement(i)
@@ -92,8 +97,8 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             for i, p in plant.plants.items():
                 truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy(), currents[i])
             on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight,
-                               channel.totals()["dropped"], silent, late))
-    summary.channel = channel.totals()
+                               channel.totals(), events, silent, late))
+    summary.channel = channel_core.summary_section(channel.totals())
     summary.cpu_s = {"in-process": time.process_time()}
     return summary.build(time.perf_counter() - start)
 

@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from channel import core as channel_core
 from leader.path import ReferencePath
 from supervisor import inprocess
 from supervisor import summary as summary_mod
@@ -50,9 +51,7 @@ class Collector:
     lock: threading.Lock = field(default_factory=threading.Lock)
     plants: dict[int, codec.PlantTruth] = field(default_factory=dict)
     next_step: int = 0
-    delivered: int = 0
-    channel_sent: int = 0
-    channel_dropped: int = 0
+    channel_totals: codec.ChannelTotals = field(default_factory=codec.ChannelTotals)
     in_flight: int = 0
     rejected_by: dict[str, int] = field(default_factory=dict)
     cpu_by: dict[str, float] = field(default_factory=dict)
@@ -104,15 +103,14 @@ class Collector:
     def on_channel(self, m: codec.Message, _i) -> None:
         r = m.body
         with self.lock:
-            self.delivered += len(r.delivered)
-            self.channel_sent, self.channel_dropped = r.sent, r.dropped
+            self.channel_totals = r.totals
             self.in_flight = r.in_flight
             # the report of step k lists what went into the inboxes of step k + 1
             self.series.add_deliveries(m.step + 1, r.delivered)
             if self.recorder is not None and m.step + 1 < self.scenario.steps:
                 # stamped as in-process: the step of the inboxes it filled
-                self.recorder.add_channel(m.step + 1, [d.delay for d in r.delivered],
-                                          r.dropped, r.in_flight)
+                self.recorder.add_channel(m.step + 1, r.delivered, r.totals, r.in_flight,
+                                          r.events)
 
     def on_health(self, m: codec.Message, _i) -> None:
         with self.lock:
@@ -154,8 +152,7 @@ class Collector:
             if cause == topics.EXITED and (step, i) in killed:
                 cause = topics.KILLED
             self.builder.add_membership(step, event, i, cause)
-        self.builder.channel = {"sent": self.channel_sent, "delivered": self.delivered,
-                                "dropped": self.channel_dropped}
+        self.builder.channel = channel_core.summary_section(self.channel_totals)
         self.builder.rejected = sum(self.rejected_by.values()) + self.own_rejected
         self.builder.cpu_s = {**self.cpu_by, "supervisor": time.process_time()}
 
@@ -211,8 +208,7 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
                                        out.disturbance)
         if recorder is not None:
             recorder.add_plant(rec.k, rec.eta0, rec.truth, rec.errors)
-            recorder.add_channel(rec.k, [d.delay for d in rec.deliveries], rec.dropped,
-                                 rec.in_flight)
+            recorder.add_channel(rec.k, rec.deliveries, rec.totals, rec.in_flight, rec.events)
         progress.show(rec.k + 1, broadcasts, rec.in_flight)
 
     result = None

@@ -12,7 +12,13 @@ Entities (NED world frame, logged as Forward-Right-Down so the viewer shows dept
 - ``plots/uuv<i>/eta``, ``nu``, ``tau``, ``nu_ref``, ``disturbance/estimate`` (FESO),
   ``disturbance/true`` (what the nominal model misses);
 - ``plots/channel/delay`` (mean delay of the packets delivered, steps), ``plots/channel/dropped``
-  and ``plots/channel/in_flight``;
+  (total) and ``plots/channel/in_flight``; ``plots/drops/<cause>``: the running count of copies
+  lost, collided, half-duplex, late (and stale, superseded);
+- per link j -> i of the graph, at the step each copy's fate was settled (the inbox it
+  filled): ``plots/links/outcome/<j>to<i>`` (the index in codec.OUTCOMES: 0 delivered, 1 lost,
+  2 collided, 3 half-duplex, 4 late, 5 stale, 6 superseded), ``plots/links/delay/<j>to<i>``
+  (steps, delivered copies); with the acoustic model ``plots/links/range/<j>to<i>`` (m) and
+  ``plots/links/snr/<j>to<i>`` (dB);
 - ``events``: a text log of every fault carried out and every departure and join of a
   follower (its cause), at its step;
 - with an ocean current: ``world/uuv<i>/current``, a white arrow of the current at the vehicle
@@ -38,6 +44,7 @@ from leader.path import ReferencePath
 from ocean.plant import current_field
 from supervisor.colours import LEADER as LEADER_COLOUR
 from supervisor.colours import colour
+from uuvsim import codec
 from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES, rotation
 from uuvsim.scenario import Scenario
 
@@ -52,6 +59,8 @@ SLICE_CELLS = 15
 SLICE_EVERY_S = 10.0
 #: Margin (m) of the slice around the route's horizontal extent.
 SLICE_MARGIN_M = 20.0
+#: The causes a packet copy is dropped for (codec.OUTCOMES after "delivered").
+DROP_CAUSES = codec.OUTCOMES[1:]
 _CURRENT_COLOUR = (240, 240, 240)
 _SLICE_COLOUR = (90, 160, 230, 140)
 
@@ -66,7 +75,8 @@ def _slice_grid(route: np.ndarray) -> tuple[np.ndarray, float]:
     return np.column_stack([n.ravel(), e.ravel()]), cell
 
 
-def blueprint(ids: tuple[int, ...], currents: bool = False) -> rrb.Blueprint:
+def blueprint(ids: tuple[int, ...], currents: bool = False,
+              acoustic: bool = False) -> rrb.Blueprint:
     """The layout ``rerun run.rrd`` opens on: the 3D formation beside errors and intervals."""
     per_vehicle = [
         rrb.Vertical(
@@ -86,10 +96,20 @@ def blueprint(ids: tuple[int, ...], currents: bool = False) -> rrb.Blueprint:
                     rrb.TimeSeriesView(origin="plots/error", name="Formation error (m)"),
                     rrb.TimeSeriesView(origin="plots/interval", name="Interval H* (steps)"),
                     rrb.TimeSeriesView(origin="plots/channel", name="Channel"),
+                    rrb.TimeSeriesView(origin="plots/drops", name="Copies dropped, by cause"),
                     rrb.TextLogView(origin="events", name="Events"),
                     *([rrb.TimeSeriesView(origin="plots/current", name="Current speed (m/s)")]
                       if currents else []),
                     name="Fleet"),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="plots/links/outcome",
+                                       name="Outcome (0 delivered 1 lost 2 collided "
+                                            "3 half-duplex 4 late)"),
+                    rrb.TimeSeriesView(origin="plots/links/delay", name="Delay (steps)"),
+                    *([rrb.TimeSeriesView(origin="plots/links/range", name="Range (m)"),
+                       rrb.TimeSeriesView(origin="plots/links/snr", name="SNR (dB)")]
+                      if acoustic else []),
+                    name="Links"),
                 *per_vehicle),
             column_shares=[3, 2]),
         collapse_panels=True)
@@ -105,7 +125,8 @@ class Recorder:
         self.flush_every = flush_every
         self.rec = rr.RecordingStream(APP_ID, recording_id=run_id)
         self.current = current_field(scenario)
-        self.rec.save(str(path), default_blueprint=blueprint(self.ids, self.current is not None))
+        self.rec.save(str(path), default_blueprint=blueprint(
+            self.ids, self.current is not None, scenario.channel.model == "acoustic"))
         self._rows: dict[str, list] = defaultdict(list)
         self._steps: dict[str, list[int]] = defaultdict(list)
         self._archetype: dict[str, str] = {}
@@ -147,6 +168,16 @@ class Recorder:
         rec.log("plots/channel/delay", rr.SeriesLines(names=["mean delay (steps)"]), static=True)
         rec.log("plots/channel/dropped", rr.SeriesLines(names=["dropped (total)"]), static=True)
         rec.log("plots/channel/in_flight", rr.SeriesLines(names=["in flight"]), static=True)
+        for cause in DROP_CAUSES:
+            rec.log(f"plots/drops/{cause}", rr.SeriesLines(names=[cause]), static=True)
+        for j, i in sc.fleet.edges:
+            link = f"{j}to{i}"
+            c = LEADER_COLOUR if j == 0 else colour(j)
+            rec.log(f"plots/links/outcome/{link}", rr.SeriesPoints(
+                colors=[c], names=[f"{j} -> {i}"], marker_sizes=[2.0]), static=True)
+            for name in ("delay", "range", "snr"):
+                rec.log(f"plots/links/{name}/{link}", rr.SeriesLines(
+                    colors=[c], names=[f"{j} -> {i}"]), static=True)
         if self.current is not None:
             self._grid, cell = _slice_grid(points)
             self._slice_cell = cell
@@ -240,11 +271,27 @@ class Recorder:
         self._add(f"plots/uuv{i}/nu_ref", "scalars", k, nu_ref)
         self._add(f"plots/uuv{i}/disturbance/estimate", "scalars", k, disturbance)
 
-    def add_channel(self, k: int, delays: list[int], dropped: int, in_flight: int) -> None:
-        if delays:
-            self._add("plots/channel/delay", "scalars", k, [float(np.mean(delays))])
-        self._add("plots/channel/dropped", "scalars", k, [float(dropped)])
+    def add_channel(self, k: int, deliveries, totals: codec.ChannelTotals, in_flight: int,
+                    events) -> None:
+        """What the channel did for the inboxes of step k: the deliveries (codec.Delivery),
+        its running totals, the copies in flight, and the fate of every copy it settled."""
+        if deliveries:
+            self._add("plots/channel/delay", "scalars", k,
+                      [float(np.mean([d.delay for d in deliveries]))])
+        self._add("plots/channel/dropped", "scalars", k, [float(totals.dropped)])
         self._add("plots/channel/in_flight", "scalars", k, [float(in_flight)])
+        for cause in DROP_CAUSES:
+            self._add(f"plots/drops/{cause}", "scalars", k,
+                      [float(getattr(totals, cause.replace("-", "_")))])
+        for e in events:
+            link = f"{e.sender}to{e.receiver}"
+            self._add(f"plots/links/outcome/{link}", "scalars", k,
+                      [float(codec.OUTCOMES.index(e.outcome))])
+            if e.outcome == "delivered":
+                self._add(f"plots/links/delay/{link}", "scalars", k, [float(e.delay)])
+            if e.range_m is not None:
+                self._add(f"plots/links/range/{link}", "scalars", k, [e.range_m])
+                self._add(f"plots/links/snr/{link}", "scalars", k, [e.snr_db])
 
     def _tick(self) -> None:
         self._pending += 1

@@ -361,6 +361,16 @@ _MAKERS = {"trajectories": fig_trajectories, "position": fig_position,
            "trigger_margin": fig_trigger_margin}
 
 
+def _channel_model(c) -> str:
+    """The scenario's link model in a few words."""
+    if c.model == "uniform":
+        return (f"uniform delays {c.min_delay}..{c.t_max} steps, loss {c.loss:g}, "
+                f"{c.packet} packets")
+    a = c.acoustic
+    return (f"acoustic, {a.mac}, {a.bit_rate:g} bit/s at {a.frequency_khz:g} kHz, "
+            f"{c.packet} packets, T_max {c.t_max} steps, loss {c.loss:g}")
+
+
 def _fmt(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
@@ -398,9 +408,8 @@ def markdown(run: Run) -> str:
         f"{s['wall_time_s']} s wall (x{s['realtime_factor']} real time)",
         f"- controller: N = {sc.controller.horizon}, H_max = {sc.controller.h_max}, hbar = "
         f"{sc.controller.hbar:g}, trigger {sc.controller.trigger}, solver "
-        f"{sc.controller.solver}; channel: delays {sc.channel.min_delay}..{sc.channel.t_max} "
-        f"steps, loss {sc.channel.loss:g}",
-        f"- channel: sent {ch['sent']}, delivered {ch['delivered']}, dropped {ch['dropped']}",
+        f"{sc.controller.solver}; channel: {_channel_model(sc.channel)}",
+        f"- channel: {summary_mod.channel_text(ch)}",
         f"- faults carried out: {len(s.get('faults', []))}",
         f"- trajectory hash: `{s['trajectory_sha256']}`",
         "",

@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from channel.core import summary_section
 from uuvsim import model
+from uuvsim.codec import OUTCOMES, ChannelTotals
 from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
@@ -58,7 +60,7 @@ class SummaryBuilder:
         self.silent_steps = {i: 0 for i in self.ids}
         #: Per follower: every departure and join, {"step", "t_s", "event", "cause"}.
         self.membership: dict[int, list[dict]] = {i: [] for i in self.ids}
-        self.channel = {"sent": 0, "delivered": 0, "dropped": 0}
+        self.channel = summary_section(ChannelTotals())
         self.rejected = 0
         #: Sessions seen on the run's own router that were none of its processes.
         self.foreign_sessions = 0
@@ -187,6 +189,22 @@ class SummaryBuilder:
                 "speed_by_follower_m_s": by}
 
 
+#: The summary's ``channel`` counts of packet copies that did not arrive, by cause.
+_DROP_CAUSES = tuple(o.replace("-", "_") for o in OUTCOMES[1:])
+
+
+def channel_text(ch: dict) -> str:
+    """The summary's channel section in one line: copies sent, delivered, dropped (by cause),
+    delays and packet bytes."""
+    causes = ", ".join(f"{ch[k]} {k.replace('_', '-')}" for k in _DROP_CAUSES if ch.get(k))
+    text = (f"sent {ch['sent']}, delivered {ch['delivered']}, dropped {ch['dropped']}"
+            f"{f' ({causes})' if causes else ''}")
+    if ch.get("mean_delay_steps") is not None:
+        text += (f"; delay mean {ch['mean_delay_steps']:.2f} max {ch['max_delay_steps']} "
+                 f"steps, {ch['mean_packet_bytes']:.0f} B per packet")
+    return text
+
+
 def _foreign(summary: dict) -> str:
     n = summary.get("foreign_sessions", 0)
     return f", FOREIGN SESSIONS {n} (see the log)" if n else ""
@@ -225,9 +243,8 @@ def table(summary: dict) -> str:
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)
                        for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
-    ch = summary["channel"]
-    lines.append(f"channel: sent {ch['sent']}, delivered {ch['delivered']}, dropped "
-                 f"{ch['dropped']}; rejected messages {summary['rejected_messages']}"
+    lines.append(f"channel: {channel_text(summary['channel'])}; rejected messages "
+                 f"{summary['rejected_messages']}"
                  f"{_foreign(summary)}; "
                  f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s "
                  f"(x{summary['realtime_factor']} real time)")

@@ -13,7 +13,9 @@ writes into ``--out``:
   is a hash of the case's resolved scenario, so a second call skips the cases already done (and
   re-runs one whose scenario file has changed since);
 - ``sweep.parquet`` and ``sweep.csv``: one row per case of the grid (the parameters, the seed,
-  broadcasts per follower, the max and RMS error after 30 s, the settle time, wall time);
+  broadcasts per follower, the max and RMS error after 30 s, the settle time, the channel's
+  shares of copies delivered / lost / collided / half-duplex / late / superseded, its mean and
+  max delay, mean packet bytes and the compact frame's rebuilt error, wall time);
 - ``pareto.png`` / ``.svg``: broadcasts against the max error, the non-dominated cases joined,
   with the paper's Table 1 point marked when the runs are as long as Simulation 2's
   (needs matplotlib, the ``report`` extra).
@@ -134,8 +136,23 @@ def row(record: dict) -> dict:
         "rms_error_m": None if None in rms else math.sqrt(sum(r * r for r in rms) / len(rms)),
         "settle_time_s": max(v["settle_time_s"] for v in f.values()),
         "solver_fallbacks": sum(v["solver_fallbacks"] for v in f.values()),
+        **_channel_columns(s["channel"]),
         "wall_s": record["wall_s"], "trajectory_sha256": s["trajectory_sha256"],
     }
+
+
+#: The summary's channel counts that become a share of the copies sent (sweep columns).
+CHANNEL_SHARES = ("delivered", "lost", "collided", "half_duplex", "late", "superseded")
+#: ... and those copied as they are (None in a case recorded before they existed).
+CHANNEL_VALUES = ("mean_delay_steps", "max_delay_steps", "mean_packet_bytes",
+                  "max_rebuilt_error_m")
+
+
+def _channel_columns(ch: dict) -> dict:
+    sent = ch["sent"]
+    shares = {f"{k}_share": (ch[k] / sent if sent and k in ch else None)
+              for k in CHANNEL_SHARES}
+    return {**shares, **{k: ch.get(k) for k in CHANNEL_VALUES}}
 
 
 def _cell(value):
@@ -360,15 +377,20 @@ def main(argv=None) -> None:
 
 def _text(table: pa.Table, keys: list[str]) -> str:
     data = table.to_pydict()
-    head = [*keys, "seed", "broadcasts", "max err m", "rms err m", "settled s", "wall s"]
+    head = [*keys, "seed", "broadcasts", "max err m", "rms err m", "settled s", "delivered",
+            "delay", "bytes", "wall s"]
     lines = []
+
+    def num(value, spec: str) -> str:
+        return "-" if value is None else format(value, spec)
+
     for n in range(table.num_rows):
-        err, rms = data["max_error_m"][n], data["rms_error_m"][n]
         lines.append([*(str(data[k][n]) for k in keys), str(data["seed"][n]),
-                      f"{data['broadcasts_mean'][n]:.1f}",
-                      "-" if err is None else f"{err:.4f}",
-                      "-" if rms is None else f"{rms:.4f}",
-                      f"{data['settle_time_s'][n]:.1f}", f"{data['wall_s'][n]:.1f}"])
+                      f"{data['broadcasts_mean'][n]:.1f}", num(data["max_error_m"][n], ".4f"),
+                      num(data["rms_error_m"][n], ".4f"), f"{data['settle_time_s'][n]:.1f}",
+                      num(data["delivered_share"][n], ".1%"),
+                      num(data["mean_delay_steps"][n], ".2f"),
+                      num(data["mean_packet_bytes"][n], ".0f"), f"{data['wall_s'][n]:.1f}"])
     widths = [max(len(r[c]) for r in [head, *lines]) for c in range(len(head))]
     return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(r, widths, strict=True))
                      for r in [head, *lines])

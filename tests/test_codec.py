@@ -30,8 +30,10 @@ EXAMPLES = [
                      tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
                      current=rng.normal(size=(2, 3)),
                      silent=(2,), late=()),
-    codec.ChannelReport(sent=10, dropped=1, stale=0, in_flight=3,
-                        delivered=(codec.Delivery(0, 1, 3),)),
+    codec.ChannelReport(totals=codec.ChannelTotals(sent=10, delivered=8, collided=1),
+                        in_flight=3, delivered=(codec.Delivery(0, 1, 3),),
+                        events=(codec.LinkEvent(0, 1, 4, "delivered", 3, 12.5, 61.0),
+                                codec.LinkEvent(2, 3, 4, "lost", 0))),
     codec.Health(rejected=4),
     codec.Control(action="kill", target=3, value=0, text=""),
 ]

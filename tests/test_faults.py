@@ -194,7 +194,8 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
                                           np.zeros(3)),
              "clock": codec.Clock(t_s=0.0),
              "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), ()),
-             "channel": codec.ChannelReport(0, 0, 0, 0, ()), "health": codec.Health(0),
+             "channel": codec.ChannelReport(codec.ChannelTotals(), 0, ()),
+             "health": codec.Health(0),
              "control": codec.Control("join", 2, 0, "")}[stream.name]
     raw = codec.encode(role, envelope_id, 5, valid)
     table = msgpack.unpackb(raw)

@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread).
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 256 * 1024
 #: Largest number of elements in one array, and of items in one list.
@@ -160,16 +160,70 @@ class Delivery:
     delay: int
 
 
+#: What became of one packet on one link (channel.core, channel.physical): delivered; lost
+#: (the loss draw, an outage, the range limit, bit errors, a burst); collided with another
+#: reception; lost because the receiver was transmitting (half-duplex); late (it would have
+#: arrived after T_max steps); stale (the uniform model: older than T_max when due); superseded
+#: (its sender's newer packet replaced it before it went on air).
+OUTCOMES = ("delivered", "lost", "collided", "half-duplex", "late", "stale", "superseded")
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """The fate of the packet ``sender`` sent at ``sent_step`` on the link to ``receiver``:
+    one of OUTCOMES, its delay (steps; 0 unless delivered), and with the acoustic model the
+    range (m) and the SNR (dB) it met."""
+
+    sender: int
+    receiver: int
+    sent_step: int
+    outcome: str
+    delay: int
+    range_m: float | None = None
+    snr_db: float | None = None
+
+
+@dataclass(frozen=True)
+class ChannelTotals:
+    """The channel's running counts since the start of the run: packet copies per link by
+    outcome; transmissions (one per broadcast that went on air) and their bytes; the sum and
+    the largest of the delays delivered (steps); with compact frames, the largest difference
+    between a packet and what its receivers rebuild from its frame, over positions (m) and
+    angles (rad) of eta (uuvsim.compact)."""
+
+    sent: int = 0
+    delivered: int = 0
+    lost: int = 0
+    collided: int = 0
+    half_duplex: int = 0
+    late: int = 0
+    stale: int = 0
+    superseded: int = 0
+    transmissions: int = 0
+    bytes_sent: int = 0
+    delay_sum: int = 0
+    delay_max: int = 0
+    rebuilt_error_m: float = 0.0
+    rebuilt_error_rad: float = 0.0
+
+    @property
+    def dropped(self) -> int:
+        """Copies that did not arrive, whatever the cause."""
+        return (self.lost + self.collided + self.half_duplex + self.late + self.stale
+                + self.superseded)
+
+
 @dataclass(frozen=True)
 class ChannelReport:
-    """channel -> supervisor: what happened to the packets of step ``step``."""
+    """channel -> supervisor: what the channel decided at step ``step``: the packets that went
+    into the inboxes of step + 1 (``delivered``), every packet copy whose fate was settled
+    (``events``), and the running totals."""
 
     KIND: typing.ClassVar[str] = "channel"
-    sent: int
-    dropped: int
-    stale: int
+    totals: ChannelTotals
     in_flight: int
     delivered: tuple[Delivery, ...]
+    events: tuple[LinkEvent, ...] = ()
 
 
 @dataclass(frozen=True)

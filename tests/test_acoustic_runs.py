@@ -1,0 +1,43 @@
+"""The acoustic link model through the real processes: the same run as in-process (the channel
+takes every position from the ocean's states), and what the summary and the recording show."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+from rerun.chunk import RrdReader
+
+from tests.test_current_runs import _column, _up
+from tests.test_integration import SAME
+
+
+def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
+    a = _up(tmp_path / "processes", "--scenario", "smoke-acoustic")
+    b = _up(tmp_path / "in-process", "--scenario", "smoke-acoustic", "--in-process",
+            "--no-record")
+    assert (a["mode"], b["mode"]) == ("processes", "in-process")
+    assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
+    ch = a["channel"]
+    # ALOHA on one medium: the followers trigger in step with each other and the leader
+    assert ch["collided"] > 0 and ch["half_duplex"] > 0
+    assert ch["delivered"] + ch["dropped"] <= ch["sent"]
+    assert 107 <= ch["mean_packet_bytes"] < 117      # few corrections (uuvsim.compact)
+    assert 1 <= ch["mean_delay_steps"] <= ch["max_delay_steps"] <= 5
+    # the series' deliveries are the channel's
+    series = pq.read_table(tmp_path / "processes" / "series.parquet")
+    received = series.column("received_from").to_pylist()
+    assert sum(len(r) for r in received if r) == ch["delivered"]
+    reader = RrdReader(str(tmp_path / "processes" / "run.rrd"))
+    entities = {c.entity_path for c in reader.stream().to_chunks()}
+    for name in ("outcome", "delay", "range", "snr"):
+        assert f"/plots/links/{name}/0to1" in entities, name
+    assert "/plots/drops/collided" in entities
+    ranges = _column(reader, "/plots/links/range/0to1", "Scalars:scalars")
+    assert ranges and all(0.0 < float(r) < 20.0 for r in ranges.values())   # 5 m slots
+    outcomes = _column(reader, "/plots/links/outcome/0to1", "Scalars:scalars")
+    assert {float(np.ravel(v)[0]) for v in outcomes.values()} >= {0.0}
+    scenario = json.loads((tmp_path / "processes" / "scenario.json").read_text())
+    assert scenario["channel"]["model"] == "acoustic"
+    assert scenario["channel"]["acoustic"]["bit_rate"] == 4800.0
