@@ -59,8 +59,10 @@ SLICE_CELLS = 15
 SLICE_EVERY_S = 10.0
 #: Margin (m) of the slice around the route's horizontal extent.
 SLICE_MARGIN_M = 20.0
-#: The causes a packet copy is dropped for (codec.OUTCOMES after "delivered").
+#: The causes a packet copy is dropped for (codec.OUTCOMES after "delivered"), and their colours.
 DROP_CAUSES = codec.OUTCOMES[1:]
+_DROP_COLOURS = {"lost": (150, 150, 150), "collided": (230, 90, 60), "half-duplex": (200, 80, 200),
+                 "late": (240, 200, 40), "stale": (150, 110, 60), "superseded": (90, 160, 230)}
 _CURRENT_COLOUR = (240, 240, 240)
 _SLICE_COLOUR = (90, 160, 230, 140)
 
@@ -169,7 +171,8 @@ class Recorder:
         rec.log("plots/channel/dropped", rr.SeriesLines(names=["dropped (total)"]), static=True)
         rec.log("plots/channel/in_flight", rr.SeriesLines(names=["in flight"]), static=True)
         for cause in DROP_CAUSES:
-            rec.log(f"plots/drops/{cause}", rr.SeriesLines(names=[cause]), static=True)
+            rec.log(f"plots/drops/{cause}", rr.SeriesLines(colors=[_DROP_COLOURS[cause]],
+                                                           names=[cause]), static=True)
         for j, i in sc.fleet.edges:
             link = f"{j}to{i}"
             c = LEADER_COLOUR if j == 0 else colour(j)
