@@ -20,7 +20,7 @@ ROLE = "channel"
 
 def run(args, scenario: Scenario, log) -> int:
     channel = core.make(scenario)
-    positions = scenario.channel.model == "acoustic"
+    needs_positions = scenario.channel.model == "acoustic"
     ids = scenario.follower_ids
     senders = (LEADER_ID, *ids)
     mailbox = bus.Mailbox()
@@ -42,7 +42,7 @@ def run(args, scenario: Scenario, log) -> int:
         b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body),
                     steps=window)
         b.subscribe(topics.CONTROL, on_control)
-        if positions:
+        if needs_positions:
             b.subscribe(topics.STATE, lambda m, i: mailbox.put(topics.STATE, i, m.step,
                                                                  m.body.eta), steps=window)
         clock = {"step": -1}
@@ -87,7 +87,7 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("stopped at step %d", k)
                 return 0
             timeout = args.deadline
-            if positions:
+            if needs_positions:
                 if not mailbox.wait(lambda k=k: bool(stop) or all(
                         mailbox.has(topics.STATE, i, k) for i in ids), args.deadline):
                     log.error("step %d: no state of every follower from the ocean", k)

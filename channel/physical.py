@@ -147,8 +147,8 @@ class PhysicalChannel(Channel):
         last = self._last.get(j)
         if last is not None and last.start > t_made + TIME_EPS:   # not on air yet: replaced
             self._supersede(last, k)
-        elif last is not None and last.end > start:
-            start = last.end
+        # one frame at a time: after the end of the node's frame on air, if any
+        start = max([start, *(t.end for t in self._transmissions if t.sender == j)])
         if cfg.mac == "tdma":
             start = self.slot_start(j, start)
         tx = _Transmission(j, k, start, start + airtime)

@@ -41,3 +41,20 @@ def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
     scenario = json.loads((tmp_path / "processes" / "scenario.json").read_text())
     assert scenario["channel"]["model"] == "acoustic"
     assert scenario["channel"]["acoustic"]["bit_rate"] == 4800.0
+
+
+def test_the_compact_frame_leaves_the_formation_as_it_was(tmp_path):
+    """The same smoke run with float64 and with compact packets (the uniform model, so only the
+    packet differs): every follower's max and RMS error within 2 mm (README "Acoustic
+    channel": on sim2 the two differ by 0.4 mm)."""
+    runs = {packet: _up(tmp_path / packet, "--scenario", "smoke", "--in-process", "--no-record",
+                        "--set", f"channel.packet={packet}")
+            for packet in ("float64", "compact")}
+    exact, compact = runs["float64"], runs["compact"]
+    assert exact["trajectory_sha256"] != compact["trajectory_sha256"]   # it did change packets
+    for i, f in exact["followers"].items():
+        g = compact["followers"][i]
+        for key in ("max_error_after_30s_m", "rms_error_after_30s_m"):
+            assert abs(f[key] - g[key]) <= 2e-3, (i, key, f[key], g[key])
+    assert compact["channel"]["max_rebuilt_error_m"] < 5e-3
+    assert compact["channel"]["mean_packet_bytes"] < 110 < exact["channel"]["mean_packet_bytes"]

@@ -170,6 +170,20 @@ def test_a_newer_packet_replaces_one_still_waiting_for_its_slot():
     assert [(e.sent_step, e.outcome) for e in events] == [(0, "superseded"), (1, "delivered")]
 
 
+def test_a_frame_made_while_its_node_is_on_air_waits_for_the_end():
+    # float64 frames: 2.1 s on air, so the leader is still talking at steps 1 and 2
+    sc = scenario.load("smoke-acoustic", {"channel.packet": "float64"})
+    ch = make(sc)
+    frames = []
+    for k in range(3):
+        ch.set_positions(k, _near(sc, k, {1: 10.0, 2: 20.0, 3: 30.0}))
+        ch.submit(k, _packet(0, k))
+        frames.append(ch._last[0])
+    assert frames[1].start == frames[0].end                # queued behind the first
+    assert frames[2].start == frames[0].end                # and replaced, not queued twice
+    assert [(e.sent_step, e.outcome) for e in ch.take_events()] == [(1, "superseded")] * 2
+
+
 def test_gilbert_elliott_bursts_lose_their_stationary_share():
     sc = _scenario(burst_p=0.05, burst_r=0.2, burst_loss_bad=1.0)
     events = _run(make(sc), sc, 4000, lambda k: (0,) if k % 2 == 0 else ())

@@ -26,9 +26,10 @@ import numpy as np
 SCHEMA_VERSION = 3
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 256 * 1024
-#: Largest number of elements in one array, and of items in one list.
+#: Largest number of elements in one array, and of items in one list (a channel report lists
+#: every packet copy settled in a step: a fleet of tens of followers reaches hundreds).
 MAX_ARRAY_ELEMENTS = 4096
-MAX_LIST_ITEMS = 256
+MAX_LIST_ITEMS = 2048
 MAX_STR_CHARS = 256
 #: The roles a sender may have.
 ROLES = ("ocean", "leader", "channel", "vehicle", "supervisor")
