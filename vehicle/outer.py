@@ -91,6 +91,9 @@ _IPOPT_COLD = {
     "ipopt.acceptable_iter": 3,
     "ipopt.max_iter": 300,
     "ipopt.nlp_scaling_method": "none",
+    # the parameters' multipliers are never used; computing them can meet a NaN far from the
+    # formation (a vehicle hundreds of metres off) and print a warning per solve
+    "calc_lam_p": False,
 }
 #: ... and warm-started from the previous solution of the same variant.
 _IPOPT_WARM = {
