@@ -144,14 +144,10 @@ class UniformChannel(Channel):
     def in_flight(self) -> int:
         return len(self._flight)
 
-    def submit(self, k: int, packet: Packet) -> int:
-        """Sends ``packet`` (broadcast by its sender at step k) on every outgoing link.
-
-        Returns how many copies were lost.
-        """
+    def submit(self, k: int, packet: Packet) -> None:
+        """Sends ``packet`` (broadcast by its sender at step k) on every outgoing link."""
         frame, n_bytes = self.frame(packet)
         self._count(transmissions=1, bytes_sent=n_bytes)
-        lost = 0
         for i in self.listeners.get(packet.sender, ()):
             rng = self.rngs[(packet.sender, i)]
             self._count(sent=1)
@@ -159,10 +155,8 @@ class UniformChannel(Channel):
             d = self.delay_model.draw(rng)
             if u < self.loss or self.down(k, packet.sender, i):
                 self._settle(packet.sender, i, k, "lost", k)
-                lost += 1
                 continue
             self._flight.append(_InFlight(k + d, packet.sender, i, k, d, frame))
-        return lost
 
     def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], list[LinkEvent]]:
         """The packets due at step k per receiver, what was delivered, and every event settled

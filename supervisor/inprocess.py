@@ -2,9 +2,10 @@
 process, no Zenoh.
 
 It steps exactly as the lockstep co-simulation does. At step k: the ocean measures every plant;
-the channel delivers the packets due at k; the leader broadcasts its reference; every running
-vehicle runs its controller on (state, inbox) and hands its command to the ocean and its packet
-to the channel; the ocean integrates to k + 1. Scheduled faults act at their exact step, with
+the channel delivers the packets due at k and learns where everyone is; the leader broadcasts
+its reference (every ``leader.broadcast_every`` steps); every running vehicle runs its
+controller on (state, inbox) and hands its command to the ocean and its packet to the channel;
+the ocean integrates to k + 1. Scheduled faults act at their exact step, with
 the processes' semantics: a (re)started or continued vehicle takes part from JOIN_MARGIN steps
 later, a stopped one is a hang past the deadline (one deadline miss, then no member).
 """
@@ -21,7 +22,7 @@ from channel import core as channel_core
 from leader.path import ReferencePath, leader_packet
 from ocean.plant import FleetPlant
 from supervisor.summary import SummaryBuilder
-from uuvsim import topics
+from uuvsim import codec, topics
 from uuvsim.scenario import Fault, Scenario
 from vehicle.controller import DrmpcController, StepOutput
 
@@ -39,8 +40,8 @@ class StepRecord:
     deliveries: list
     in_flight: int
     #: The channel's running totals and the packet copies it settled for this step's inboxes.
-    totals: object
-    events: list
+    totals: codec.ChannelTotals
+    events: list[codec.LinkEvent]
     #: Followers whose command was not applied at k, and those of them past a deadline (a
     #: stop at this step: the processes' hang).
     silent: tuple[int, ...] = ()
