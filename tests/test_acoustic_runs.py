@@ -14,9 +14,9 @@ from tests.test_integration import SAME
 
 
 def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
-    a = _up(tmp_path / "processes", "--scenario", "smoke-acoustic")
-    b = _up(tmp_path / "in-process", "--scenario", "smoke-acoustic", "--in-process",
-            "--no-record")
+    a = _up(tmp_path / "processes", "--scenario", "smoke-acoustic", "--duration", "30")
+    b = _up(tmp_path / "in-process", "--scenario", "smoke-acoustic", "--duration", "30",
+            "--in-process", "--no-record")
     assert (a["mode"], b["mode"]) == ("processes", "in-process")
     assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
     ch = a["channel"]
@@ -48,7 +48,7 @@ def test_the_compact_frame_leaves_the_formation_as_it_was(tmp_path):
     packet differs): every follower's max and RMS error within 2 mm (README "Acoustic
     channel": on sim2 the two differ by 0.4 mm)."""
     runs = {packet: _up(tmp_path / packet, "--scenario", "smoke", "--in-process", "--no-record",
-                        "--set", f"channel.packet={packet}")
+                        "--duration", "40", "--set", f"channel.packet={packet}")
             for packet in ("float64", "compact")}
     exact, compact = runs["float64"], runs["compact"]
     assert exact["trajectory_sha256"] != compact["trajectory_sha256"]   # it did change packets

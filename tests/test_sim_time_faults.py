@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from supervisor import inprocess, summary
 from tests.test_faults import _cli, _finish, _run_id, _summary, _wait_step
@@ -69,10 +70,12 @@ def _up(out, *args) -> dict:
 
 
 def test_scheduled_faults_land_on_their_step(tmp_path):
-    """smoke-faults (a kill, a restart, an outage) through processes, twice: one hash, the
-    in-process run's."""
+    """smoke-faults (a kill, a restart, an outage) through processes, twice and at once (each
+    competing with the other for the cores): one hash, the in-process run's."""
     ref = inprocess.run(scenario.load("smoke-faults"))
-    runs = [_up(tmp_path / f"run{n}", "--scenario", "smoke-faults") for n in (1, 2)]
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(lambda n: _up(tmp_path / f"run{n}", "--scenario", "smoke-faults"),
+                             (1, 2)))
     for s in runs:
         assert s["trajectory_sha256"] == ref["trajectory_sha256"]
         assert s["followers"] == ref["followers"]
