@@ -1,5 +1,5 @@
 """Physics of an underwater acoustic link (pure: math and numpy, no zenoh): the pieces of the
-physical link model of issue 11, each a textbook formula with its source.
+physical link model (channel.physical), each a textbook formula with its source.
 
 Units: temperature in degrees C, salinity in ppt, depth and range in metres, frequency in kHz,
 levels in dB re 1 uPa (noise spectral levels in dB re 1 uPa^2/Hz), bit rates in bit/s, times in
