@@ -145,7 +145,10 @@ class UniformChannel(Channel):
         return len(self._flight)
 
     def submit(self, k: int, packet: Packet) -> None:
-        """Sends ``packet`` (broadcast by its sender at step k) on every outgoing link."""
+        """Sends ``packet`` on every outgoing link. k: the step the channel has it (its own
+        step in lockstep, later in real time for a late one); the delay counts from its
+        stamp, as the paper's bounded delay does."""
+        sent = packet.sent_step
         frame, n_bytes = self.frame(packet)
         self._count(transmissions=1, bytes_sent=n_bytes)
         for i in self.listeners.get(packet.sender, ()):
@@ -153,10 +156,10 @@ class UniformChannel(Channel):
             self._count(sent=1)
             u = rng.random()
             d = self.delay_model.draw(rng)
-            if u < self.loss or self.down(k, packet.sender, i):
-                self._settle(packet.sender, i, k, "lost", k)
+            if u < self.loss or self.down(sent, packet.sender, i):
+                self._settle(packet.sender, i, sent, "lost", k)
                 continue
-            self._flight.append(_InFlight(k + d, packet.sender, i, k, d, frame))
+            self._flight.append(_InFlight(sent + d, packet.sender, i, sent, d, frame))
 
     def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], list[LinkEvent]]:
         """The packets due at step k per receiver, what was delivered, and every event settled

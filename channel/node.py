@@ -109,7 +109,7 @@ def run(args, scenario: Scenario, log) -> int:
                         b.reject("tx: packet header", f"packet of {tx.packet.sender} at "
                                  f"{tx.packet.sent_step} on tx/{j} at step {k}")
                         continue
-                    channel.submit(tx.packet.sent_step, tx.packet)
+                    channel.submit(k, tx.packet)
             mailbox.discard_before(k + 1)
             deliveries, events = [], []
             if k + 1 < scenario.steps:

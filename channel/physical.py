@@ -134,7 +134,9 @@ class PhysicalChannel(Channel):
         return max(n, 0) * self.frame_s + offset
 
     def submit(self, k: int, packet: Packet) -> None:
-        """Puts the broadcast ``packet`` of its sender at step k on air (module docstring)."""
+        """Hands the broadcast ``packet`` of its sender to its modem at step k (module
+        docstring): in lockstep its own step; in real time a late one at the step it arrived
+        in, while its delay still counts from its stamp."""
         if self._step != k:
             raise ValueError(f"submit at step {k}: set_positions({k}, ...) first")
         cfg, j = self.cfg, packet.sender
@@ -151,7 +153,7 @@ class PhysicalChannel(Channel):
         start = max([start, *(t.end for t in self._transmissions if t.sender == j)])
         if cfg.mac == "tdma":
             start = self.slot_start(j, start)
-        tx = _Transmission(j, k, start, start + airtime)
+        tx = _Transmission(j, packet.sent_step, start, start + airtime)
         self._last[j] = tx
         self._transmissions.append(tx)
         self._count(transmissions=1, bytes_sent=n_bytes)
@@ -188,8 +190,8 @@ class PhysicalChannel(Channel):
             bit_errors = rng.random() < acoustics.packet_error_rate(ber, bits)
             dropped = rng.random() < self.loss
             lost = lost or burst or bit_errors or dropped or self.down(k, j, i)
-        return _Reception(j, i, k, start, end, level, snr, r, edge, audible, lost, due,
-                          frame if edge else None)
+        return _Reception(j, i, tx.sent_step, start, end, level, snr, r, edge, audible, lost,
+                          due, frame if edge else None)
 
     def _supersede(self, tx: _Transmission, k: int) -> None:
         """Takes ``tx`` off the air before it started: its copies never happen."""

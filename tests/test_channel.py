@@ -68,3 +68,12 @@ def test_every_copy_gets_one_event(smoke):
     assert len(events) == t.sent - ch.in_flight
     assert sum(e.outcome == "delivered" for e in events) == t.delivered
     assert all(e.range_m is None for e in events)       # the uniform model knows no ranges
+
+
+def test_a_late_broadcast_keeps_the_delay_of_its_stamp(smoke):
+    # real time hands a late packet over at a later step: its delay counts from its own step
+    early, late = UniformChannel(smoke), UniformChannel(smoke)
+    early.submit(3, _packet(0, 3))
+    late.submit(6, _packet(0, 3))
+    assert [(f.due, f.sent_step) for f in early._flight] == [
+        (f.due, f.sent_step) for f in late._flight]

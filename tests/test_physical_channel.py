@@ -241,3 +241,17 @@ def test_bad_acoustic_settings_are_refused(settings, message):
 def test_an_acoustic_table_under_the_uniform_model_is_refused():
     with pytest.raises(scenario.ScenarioError, match="only for model"):
         scenario.load("smoke-acoustic", {"channel.model": "uniform"})
+
+
+def test_a_late_broadcast_goes_on_air_when_handed_over_and_ages_from_its_stamp():
+    # real time: the channel gets the leader's packet of step 3 only at step 5
+    sc = _scenario()
+    ch = make(sc)
+    events = []
+    for k in range(10):
+        events += _step(ch, k, _near(sc, k, {1: 10.0, 2: 20.0, 3: 30.0}), ())
+        if k == 5:
+            ch.submit(5, _packet(0, 3))
+            assert ch._last[0].start == pytest.approx(5 * sc.dt_s)
+    assert [(e.sent_step, e.outcome, e.delay) for e in events if e.receiver == 1] == [
+        (3, "delivered", 4)]   # on air at 1.0 s, last bit at 1.0 + 0.198 + 0.007 s: due 7, age 4
