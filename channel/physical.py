@@ -15,7 +15,8 @@ Time is continuous (s, from the run's start); step k begins at k T.
   vehicle moves millimetres while a frame travels), it arrives after range / c (Mackenzie, at
   the mean depth of the two ends) and is received over [t_tx + r / c, t_tx + r / c + airtime],
   at the level SL - TL(r) (+ log-normal fading); the packet reaches the receiver at the step
-  its last bit arrives in, rounded up: due = ceil(t_end / T), delay = due - k.
+  its last bit arrives in, rounded up: due = ceil(t_end / T), delay = due - the packet's stamp
+  (k in lockstep; a late packet of a real-time run goes on air when the channel has it).
 - **Fate** of the copy on a link of the graph, decided when it is due (every transmission that
   could overlap it is known by then: it went on air before the copy's end): ``lost`` by the
   link (beyond the range limit, an outage, the scenario's Bernoulli loss, the Gilbert-Elliott
@@ -27,7 +28,7 @@ Time is continuous (s, from the run's start); step k begins at k T.
   its delay exceeds T_max; else ``delivered``.
 
 Every draw comes from per-link generators (channel.core.link_rng) in a fixed number per packet
-(fading on every link in range, then burst, bit errors and loss on the graph's links) and per
+(fading on every link, then burst, bit errors and loss on the graph's links) and per
 node (jitter), so the run is a pure function of (scenario, seed), whatever the order the
 packets of a step are submitted in.
 """
