@@ -122,12 +122,14 @@ class CompactCodec:
         flags = _RELAY if packet.leader is not None else 0
         pose = _quantise(packet.eta[0], _POSE_LSB, _INT32, "eta(0)", packet.sender)
         nu0 = _quantise(packet.nu[0], VELOCITY_LSB, 32767, "nu(0)", packet.sender)
-        rebuilt = nu0 * VELOCITY_LSB
+        # error feedback: each difference from nu(s - 1) as the receiver rebuilds it
+        # (_rebuild_nu: nu(0) plus the running sum of the differences, summed as it sums them)
+        nu0_rebuilt, summed = nu0 * VELOCITY_LSB, np.zeros(model.DOF)
         deltas = np.empty((self.horizon - 1, model.DOF), dtype=np.int64)
-        for s in range(1, self.horizon):   # error feedback: from what the receiver holds
-            deltas[s - 1] = _quantise(packet.nu[s] - rebuilt, self.delta_lsb, 127,
+        for s in range(1, self.horizon):
+            deltas[s - 1] = _quantise(packet.nu[s] - (nu0_rebuilt + summed), self.delta_lsb, 127,
                                       f"nu({s}) - nu({s - 1})", packet.sender)
-            rebuilt = rebuilt + deltas[s - 1] * self.delta_lsb
+            summed = summed + deltas[s - 1] * self.delta_lsb
         nu = _rebuild_nu(nu0, deltas, self.delta_lsb)
         eta = pose * _POSE_LSB
         bits, corrections = 0, []
