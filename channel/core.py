@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uuvsim.codec import ChannelTotals, Delivery, LinkEvent, Packet
+from uuvsim.codec import OUTCOME_FIELDS, ChannelTotals, Delivery, LinkEvent, Packet
 from uuvsim.compact import CompactCodec, float64_bytes
 from uuvsim.scenario import LEADER_ID, Scenario
 
@@ -86,9 +86,11 @@ class Channel:
     def set_positions(self, k: int, positions: dict[int, np.ndarray]) -> None:
         """The followers' NED positions (m) at step k; the uniform model does not need them."""
 
-    def frame(self, packet: Packet) -> tuple[bytes | Packet, int]:
-        """What goes on the medium for ``packet`` (a compact frame, or the packet itself) and
-        its length in bytes."""
+    def carry(self, packet: Packet) -> tuple[Packet, int]:
+        """What the receivers of ``packet`` get, and the length (bytes) of what goes on the
+        medium: the packet itself (float64), or what they rebuild from its compact frame. The
+        frame is decoded once, here: every receiver rebuilds the same packet (its 16-bit stamp
+        resolves alike within 65536 steps of the sending), and the rebuilt error is counted."""
         if self.codec is None:
             return packet, float64_bytes(packet)
         raw = self.codec.encode(packet)
@@ -99,11 +101,7 @@ class Channel:
                 c = self._counts
                 c["rebuilt_error_m"] = max(c["rebuilt_error_m"], float(off[:, :3].max()))
                 c["rebuilt_error_rad"] = max(c["rebuilt_error_rad"], float(off[:, 3:].max()))
-        return raw, len(raw)
-
-    def received(self, frame: bytes | Packet, step: int) -> Packet:
-        """The packet a receiver gets at ``step`` from ``frame``."""
-        return frame if self.codec is None else self.codec.decode(frame, step)
+        return rebuilt, len(raw)
 
     def _count(self, **add: int) -> None:
         for name, n in add.items():
@@ -113,7 +111,7 @@ class Channel:
                 range_m: float | None = None, snr_db: float | None = None) -> None:
         """Counts the fate of one packet copy and keeps its event for the next report."""
         delay = step - sent_step if outcome == "delivered" else 0
-        self._counts[outcome.replace("-", "_")] += 1
+        self._counts[OUTCOME_FIELDS[outcome]] += 1
         if outcome == "delivered":
             self._counts["delay_sum"] += delay
             self._counts["delay_max"] = max(self._counts["delay_max"], delay)
@@ -149,7 +147,7 @@ class UniformChannel(Channel):
         step in lockstep, later in real time for a late one); the delay counts from its
         stamp, as the paper's bounded delay does."""
         sent = packet.sent_step
-        frame, n_bytes = self.frame(packet)
+        received, n_bytes = self.carry(packet)
         self._count(transmissions=1, bytes_sent=n_bytes)
         for i in self.listeners.get(packet.sender, ()):
             rng = self.rngs[(packet.sender, i)]
@@ -159,7 +157,7 @@ class UniformChannel(Channel):
             if u < self.loss or self.down(sent, packet.sender, i):
                 self._settle(packet.sender, i, sent, "lost", k)
                 continue
-            self._flight.append(_InFlight(sent + d, packet.sender, i, sent, d, frame))
+            self._flight.append(_InFlight(sent + d, packet.sender, i, sent, d, received))
 
     def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], list[LinkEvent]]:
         """The packets due at step k per receiver, what was delivered, and every event settled
@@ -173,7 +171,7 @@ class UniformChannel(Channel):
                 self._settle(f.sender, f.receiver, f.sent_step, "stale", k)
                 continue
             self._settle(f.sender, f.receiver, f.sent_step, "delivered", k)
-            out.setdefault(f.receiver, []).append(self.received(f.packet, k))
+            out.setdefault(f.receiver, []).append(f.packet)
             deliveries.append(Delivery(f.sender, f.receiver, k - f.sent_step))
         return out, deliveries, self.take_events()
 

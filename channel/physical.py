@@ -79,7 +79,14 @@ class _Reception:
     audible: bool
     lost: bool
     due: int
-    frame: object = None
+    #: What the receiver gets if the copy arrives: only graph links carry one, until the
+    #: copy's fate is settled.
+    packet: Packet | None = None
+
+    @property
+    def pending(self) -> bool:
+        """A copy on a graph link whose fate is not settled yet."""
+        return self.packet is not None
 
 
 class PhysicalChannel(Channel):
@@ -92,13 +99,13 @@ class PhysicalChannel(Channel):
         self.path = ReferencePath(scenario.leader)
         self.edges = set(scenario.fleet.edges)
         receivers = scenario.follower_ids   # the virtual leader hears nobody
-        self.links = [(j, i) for j in self.nodes for i in receivers if i != j]
-        self.rngs = {(j, i): link_rng(scenario, j, i) for j, i in self.links}
+        links = [(j, i) for j in self.nodes for i in receivers if i != j]
+        self.rngs = {(j, i): link_rng(scenario, j, i) for j, i in links}
         self.node_rngs = {j: np.random.Generator(np.random.PCG64(
             np.random.SeedSequence([scenario.seed, SEED_NODES, j]))) for j in self.nodes}
         self.bursts = {e: acoustics.GilbertElliott(cfg.burst_p, cfg.burst_r, cfg.burst_loss_good,
                                                    cfg.burst_loss_bad)
-                       for e in self.links if e in self.edges}
+                       for e in links if e in self.edges}
         self.noise_db = (acoustics.noise_psd_db(cfg.frequency_khz, cfg.shipping, cfg.wind_m_s)
                          + 10.0 * math.log10(cfg.bandwidth_hz))
         # TDMA slots fit a frame with one correction of eta (most have none; one that needs
@@ -118,7 +125,7 @@ class PhysicalChannel(Channel):
 
     @property
     def in_flight(self) -> int:
-        return sum(1 for r in self._receptions if r.edge and r.frame is not None)
+        return sum(1 for r in self._receptions if r.pending)
 
     def set_positions(self, k: int, positions: dict[int, np.ndarray]) -> None:
         missing = [i for i in self.scenario.follower_ids if i not in positions]
@@ -141,7 +148,7 @@ class PhysicalChannel(Channel):
         if self._step != k:
             raise ValueError(f"submit at step {k}: set_positions({k}, ...) first")
         cfg, j = self.cfg, packet.sender
-        frame, n_bytes = self.frame(packet)
+        received, n_bytes = self.carry(packet)
         airtime = acoustics.airtime_s(n_bytes, cfg.bit_rate, cfg.preamble_s)
         t_made = k * self.dt
         start = t_made
@@ -159,13 +166,12 @@ class PhysicalChannel(Channel):
         self._transmissions.append(tx)
         self._count(transmissions=1, bytes_sent=n_bytes)
         bits = 8 * n_bytes
-        for (s, i) in self.links:
-            if s != j:
-                continue
-            tx.receptions.append(self._reception(k, tx, i, frame, bits))
+        tx.receptions = [self._reception(k, tx, i, received, bits)
+                         for i in self.scenario.follower_ids if i != j]
         self._receptions.extend(tx.receptions)
 
-    def _reception(self, k: int, tx: _Transmission, i: int, frame, bits: int) -> _Reception:
+    def _reception(self, k: int, tx: _Transmission, i: int, received: Packet,
+                   bits: int) -> _Reception:
         cfg, j = self.cfg, tx.sender
         rng = self.rngs[(j, i)]
         a, b = self._positions[j], self._positions[i]
@@ -192,7 +198,7 @@ class PhysicalChannel(Channel):
             dropped = rng.random() < self.loss
             lost = lost or burst or bit_errors or dropped or self.down(k, j, i)
         return _Reception(j, i, tx.sent_step, start, end, level, snr, r, edge, audible, lost,
-                          due, frame if edge else None)
+                          due, received if edge else None)
 
     def _supersede(self, tx: _Transmission, k: int) -> None:
         """Takes ``tx`` off the air before it started: its copies never happen."""
@@ -220,8 +226,7 @@ class PhysicalChannel(Channel):
     def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], list[LinkEvent]]:
         """The packets due at step k per receiver, what was delivered, and every event settled
         since the last call."""
-        due = sorted((r for r in self._receptions if r.edge and r.frame is not None
-                      and r.due <= k),
+        due = sorted((r for r in self._receptions if r.pending and r.due <= k),
                      key=lambda r: (r.due, r.sender, r.receiver, r.sent_step))
         out: dict[int, list[Packet]] = {}
         deliveries = []
@@ -231,9 +236,9 @@ class PhysicalChannel(Channel):
                        else "late" if k - r.sent_step > self.t_max else "delivered")
             self._settle(r.sender, r.receiver, r.sent_step, outcome, k, r.range_m, r.snr_db)
             if outcome == "delivered":
-                out.setdefault(r.receiver, []).append(self.received(r.frame, k))
+                out.setdefault(r.receiver, []).append(r.packet)
                 deliveries.append(Delivery(r.sender, r.receiver, k - r.sent_step))
-            r.frame = None   # settled
+            r.packet = None   # settled
         self._prune(k * self.dt)
         return out, deliveries, self.take_events()
 
@@ -241,9 +246,7 @@ class PhysicalChannel(Channel):
         """Forgets receptions and transmissions that can no longer overlap an unsettled copy:
         those that ended before the earliest unsettled copy starts and before ``now`` (every
         later transmission goes on air after it)."""
-        horizon = min([now, *(r.start for r in self._receptions
-                              if r.edge and r.frame is not None)])
-        self._receptions = [r for r in self._receptions
-                            if (r.edge and r.frame is not None) or r.end > horizon]
+        horizon = min([now, *(r.start for r in self._receptions if r.pending)])
+        self._receptions = [r for r in self._receptions if r.pending or r.end > horizon]
         self._transmissions = [t for t in self._transmissions
                                if t.end > horizon or t is self._last.get(t.sender)]

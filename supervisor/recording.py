@@ -285,7 +285,7 @@ class Recorder:
         self._add("plots/channel/in_flight", "scalars", k, [float(in_flight)])
         for cause in DROP_CAUSES:
             self._add(f"plots/drops/{cause}", "scalars", k,
-                      [float(getattr(totals, cause.replace("-", "_")))])
+                      [float(getattr(totals, codec.OUTCOME_FIELDS[cause]))])
         for e in events:
             link = f"{e.sender}to{e.receiver}"
             self._add(f"plots/links/outcome/{link}", "scalars", k,

@@ -19,7 +19,7 @@ import numpy as np
 
 from channel.core import summary_section
 from uuvsim import model
-from uuvsim.codec import OUTCOMES, ChannelTotals
+from uuvsim.codec import OUTCOME_FIELDS, OUTCOMES, ChannelTotals
 from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
@@ -189,14 +189,11 @@ class SummaryBuilder:
                 "speed_by_follower_m_s": by}
 
 
-#: The summary's ``channel`` counts of packet copies that did not arrive, by cause.
-_DROP_CAUSES = tuple(o.replace("-", "_") for o in OUTCOMES[1:])
-
-
 def channel_text(ch: dict) -> str:
     """The summary's channel section in one line: copies sent, delivered, dropped (by cause),
     delays and packet bytes."""
-    causes = ", ".join(f"{ch[k]} {k.replace('_', '-')}" for k in _DROP_CAUSES if ch.get(k))
+    causes = ", ".join(f"{ch[OUTCOME_FIELDS[o]]} {o}" for o in OUTCOMES[1:]   # not delivered
+                       if ch.get(OUTCOME_FIELDS[o]))
     text = (f"sent {ch['sent']}, delivered {ch['delivered']}, dropped {ch['dropped']}"
             f"{f' ({causes})' if causes else ''}")
     if ch.get("mean_delay_steps") is not None:

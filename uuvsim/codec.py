@@ -167,6 +167,8 @@ class Delivery:
 #: arrived after T_max steps); stale (the uniform model: older than T_max when due); superseded
 #: (its sender's newer packet replaced it before it went on air).
 OUTCOMES = ("delivered", "lost", "collided", "half-duplex", "late", "stale", "superseded")
+#: The ChannelTotals field (and summary key) that counts each outcome.
+OUTCOME_FIELDS = {o: o.replace("-", "_") for o in OUTCOMES}
 
 
 @dataclass(frozen=True)
