@@ -75,6 +75,11 @@ def run(args, scenario: Scenario, log) -> int:
                     lambda k=k: clock["step"] >= k or bool(stop), node.START_TIMEOUT_S):
                 log.warning("step %d: no clock from the ocean within %.0f s", k,
                             node.START_TIMEOUT_S)
+            # The ocean sends the states of step k before anyone can broadcast in it.
+            if needs_positions and not mailbox.wait(lambda k=k: bool(stop) or all(
+                    mailbox.has(topics.STATE, i, k) for i in ids), timeout):
+                log.error("step %d: no state of every follower from the ocean", k)
+                return 1
             if not mailbox.wait(ready, timeout):
                 missing = [j for j in senders if not mailbox.has(topics.TX, j, k)
                            and sender_expected(j, k)]
@@ -88,13 +93,6 @@ def run(args, scenario: Scenario, log) -> int:
                 return 0
             timeout = args.deadline
             if needs_positions:
-                if not mailbox.wait(lambda k=k: bool(stop) or all(
-                        mailbox.has(topics.STATE, i, k) for i in ids), args.deadline):
-                    log.error("step %d: no state of every follower from the ocean", k)
-                    return 1
-                if stop:
-                    log.info("stopped at step %d", k)
-                    return 0
                 channel.set_positions(k, {i: mailbox.take(topics.STATE, i, k) for i in ids})
             node.report_health(b, k)
             for j in senders:

@@ -74,7 +74,8 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
         running = fleet.running
         inbox, deliveries, events = channel.deliver(k)
         eta0, _ = path.sample(k * scenario.dt_s)
-        channel.set_positions(k, {i: plant.measurement(i)[0] for i in scenario.follower_ids})
+        measured = {i: plant.measurement(i) for i in scenario.follower_ids}
+        channel.set_positions(k, {i: m[0] for i, m in measured.items()})
         packet = leader_packet(path, k, c.horizon, scenario.dt_s, scenario.leader.broadcast_every)
         if packet is not None:
             channel.submit(k, packet)
@@ -87,7 +88,6 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             if out.packet is not None:
                 channel.submit(k, out.packet)
             summary.add_telemetry(i, out.triggered, out.fallback, out.solve_ms)
-        measured = {i: plant.measurement(i) for i in scenario.follower_ids}
         currents = {i: np.array(plant.current_at(i, k * scenario.dt_s))
                     for i in scenario.follower_ids}
         silent = tuple(i for i in scenario.follower_ids if i not in running)
