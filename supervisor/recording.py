@@ -61,6 +61,8 @@ SLICE_EVERY_S = 10.0
 SLICE_MARGIN_M = 20.0
 #: The causes a packet copy is dropped for (codec.OUTCOMES after "delivered"), and their colours.
 DROP_CAUSES = codec.OUTCOMES[1:]
+#: The outcome view's title: the index each outcome is plotted at.
+OUTCOME_VIEW = "Outcome (" + ", ".join(f"{n} {o}" for n, o in enumerate(codec.OUTCOMES)) + ")"
 _DROP_COLOURS = {"lost": (150, 150, 150), "collided": (230, 90, 60), "half-duplex": (200, 80, 200),
                  "late": (240, 200, 40), "stale": (150, 110, 60), "superseded": (90, 160, 230)}
 _CURRENT_COLOUR = (240, 240, 240)
@@ -104,9 +106,7 @@ def blueprint(ids: tuple[int, ...], currents: bool = False,
                       if currents else []),
                     name="Fleet"),
                 rrb.Vertical(
-                    rrb.TimeSeriesView(origin="plots/links/outcome",
-                                       name="Outcome (0 delivered 1 lost 2 collided "
-                                            "3 half-duplex 4 late)"),
+                    rrb.TimeSeriesView(origin="plots/links/outcome", name=OUTCOME_VIEW),
                     rrb.TimeSeriesView(origin="plots/links/delay", name="Delay (steps)"),
                     *([rrb.TimeSeriesView(origin="plots/links/range", name="Range (m)"),
                        rrb.TimeSeriesView(origin="plots/links/snr", name="SNR (dB)")]
