@@ -3,6 +3,7 @@ late packets, bursts, and draws that do not depend on the order packets are subm
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -200,7 +201,7 @@ def test_same_seed_same_draws_whatever_the_order():
                    collisions="capture", range_limit_m=5000.0)
     order = np.random.default_rng(7)
 
-    def run(shuffle):
+    def run(sc, shuffle):
         ch = make(sc)
         events = []
         for k in range(300):
@@ -214,14 +215,10 @@ def test_same_seed_same_draws_whatever_the_order():
         return sorted((e.sender, e.receiver, e.sent_step, e.outcome, e.delay,
                        round(e.snr_db, 9)) for e in events)
 
-    a, b = run(False), run(True)
-    assert a == b
+    a = run(sc, shuffle=False)
+    assert a == run(sc, shuffle=True)
     assert len({o for *_, o, _, _ in a}) >= 4          # the draws did something
-    other = scenario.load("smoke-acoustic", {**{f"channel.acoustic.{k}": v for k, v in {
-        "fading_sigma_db": 6.0, "burst_p": 0.1, "burst_r": 0.3, "jitter_s": 0.05,
-        "collisions": "capture", "range_limit_m": 5000.0}.items()}, "seed": 1})
-    sc, first = other, a
-    assert run(False) != first
+    assert run(dataclasses.replace(sc, seed=1), shuffle=False) != a
 
 
 @pytest.mark.parametrize(("settings", "message"), [
