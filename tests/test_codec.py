@@ -192,3 +192,49 @@ def test_a_relay_inside_a_relay_is_refused():
     raw = codec.encode("vehicle", 2, 40, codec.Tx(packet=nested))
     with pytest.raises(codec.CodecError, match="carries no relay of its own"):
         codec.decode(raw)
+
+
+_FLOATS = st.floats() | st.sampled_from([np.nan, np.inf, -np.inf])
+
+
+@st.composite
+def _array_maps(draw):
+    """Array maps near the valid ones: a shape, its data (or a few floats more or fewer), and
+    now and then a wrong key, a wrong dimension's type or a huge one."""
+    dims = draw(st.lists(st.integers(0, 6), min_size=1, max_size=3))
+    count = max(0, int(np.prod(dims)) + draw(st.sampled_from([0, 0, 0, 0, -1, 1])))
+    values = draw(st.lists(_FLOATS, min_size=count, max_size=count))
+    value = {"shape": dims, "data": np.array(values, dtype="<f8").tobytes()}
+    fault = draw(st.sampled_from([None] * 3 + ["negative", "bool", "huge", "key", "bytes"]))
+    if fault == "negative":
+        value["shape"] = [-d for d in dims]
+    elif fault == "bool":
+        value["shape"] = [True] + dims[1:]
+    elif fault == "huge":
+        value["shape"] = [2**60] + [0] * (len(dims) - 1)
+    elif fault == "key":
+        value["x"] = 1
+    elif fault == "bytes":
+        value["data"] = value["data"][:-1]
+    return value
+
+
+@settings(max_examples=500, deadline=None)
+@given(_array_maps(), st.sampled_from([(None, 5), (5,), (2,), (None, 3), (None, None), (None,)]),
+       st.booleans())
+def test_the_array_fast_path_decides_as_the_checked_path(value, shape, finite):
+    """codec's per-field array decoder takes a shortcut for well-formed arrays: on any array
+    map it must return the same array, or fail with the same error, as the full check."""
+    meta = {"shape": shape, "finite": finite}
+    outcomes = []
+    for decode in (codec._array_unpacker(meta), lambda v, w: codec._unpack_array(v, meta, w)):
+        try:
+            outcomes.append(decode(value, "f"))
+        except codec.CodecError as err:
+            outcomes.append(str(err))
+    fast, checked = outcomes
+    if isinstance(checked, str):
+        assert fast == checked
+    else:
+        assert isinstance(fast, np.ndarray) and fast.shape == checked.shape
+        assert np.array_equal(fast, checked, equal_nan=True) and fast.flags.writeable

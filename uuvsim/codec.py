@@ -34,6 +34,7 @@ MAX_STR_CHARS = 256
 #: The roles a sender may have.
 ROLES = ("ocean", "leader", "channel", "vehicle", "supervisor")
 _FLOAT64_LE = np.dtype("<f8")
+_all = np.logical_and.reduce
 
 
 class CodecError(ValueError):
@@ -274,14 +275,25 @@ class Message:
 # --- encoding ---------------------------------------------------------------------------------
 
 
+@functools.cache
+def _field_names(cls) -> tuple[str, ...]:
+    """The field names of a message dataclass (dataclasses.fields is slow on every value)."""
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+_PLAIN = frozenset({int, float, str, bool, type(None)})
+
+
 def _pack_value(value):
+    if type(value) in _PLAIN:
+        return value
     if isinstance(value, np.ndarray):
         arr = np.ascontiguousarray(value, dtype=_FLOAT64_LE)
         return {"shape": list(arr.shape), "data": arr.tobytes()}
-    if dataclasses.is_dataclass(value):
-        return {f.name: _pack_value(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, tuple | list):
         return [_pack_value(v) for v in value]
+    if dataclasses.is_dataclass(value):
+        return {name: _pack_value(getattr(value, name)) for name in _field_names(type(value))}
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, np.floating):
@@ -310,8 +322,11 @@ def _expect_int(value, where: str) -> int:
     return value
 
 
+_ARRAY_KEYS = frozenset({"shape", "data"})
+
+
 def _unpack_array(value, meta, where: str) -> np.ndarray:
-    if not isinstance(value, dict) or set(value) != {"shape", "data"}:
+    if not isinstance(value, dict) or value.keys() != _ARRAY_KEYS:
         raise CodecError(f"{where}: expected an array map with 'shape' and 'data'")
     shape, data = value["shape"], value["data"]
     if not isinstance(shape, list) or not isinstance(data, bytes):
@@ -329,76 +344,117 @@ def _unpack_array(value, meta, where: str) -> np.ndarray:
     if len(data) != 8 * count:
         raise CodecError(f"{where}: {len(data)} bytes of data for shape {dims}")
     arr = np.frombuffer(data, dtype=_FLOAT64_LE).reshape(dims).astype(float)
-    if meta["finite"] and not np.isfinite(arr).all():
+    if meta["finite"] and not _all(np.isfinite(arr), axis=None):
         raise CodecError(f"{where}: non-finite values")
     return arr
 
 
-def _unpack_value(value, tp, meta, where: str):
-    origin = typing.get_origin(tp)
-    if tp is np.ndarray:
+def _array_unpacker(meta):
+    """:func:`_unpack_array` for one field, with a fast path for a well-formed array: a value
+    it does not plainly accept goes to :func:`_unpack_array`, which decides and names the fault
+    (the fast path's checks are each as strict or stricter)."""
+    want, finite = tuple(meta["shape"]), meta["finite"]
+
+    def unpack(value, where):
+        if type(value) is dict and value.keys() == _ARRAY_KEYS:
+            shape, data = value["shape"], value["data"]
+            if type(shape) is list and type(data) is bytes and len(shape) == len(want):
+                count = 1
+                for got, exp in zip(shape, want, strict=True):
+                    if (type(got) is not int or not 0 <= got <= MAX_ARRAY_ELEMENTS
+                            or (exp is not None and got != exp)):
+                        break
+                    count *= got
+                else:
+                    if count <= MAX_ARRAY_ELEMENTS and len(data) == 8 * count:
+                        arr = np.frombuffer(data, dtype=_FLOAT64_LE).reshape(shape).astype(float)
+                        if not finite or _all(np.isfinite(arr), axis=None):
+                            return arr
         return _unpack_array(value, meta, where)
+    return unpack
+
+
+def _check_bool(value, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise CodecError(f"{where}: expected a boolean")
+    return value
+
+
+def _check_float(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise CodecError(f"{where}: expected a number")
+    if not math.isfinite(value):
+        raise CodecError(f"{where}: non-finite value")
+    return float(value)
+
+
+def _check_str(value, where: str) -> str:
+    if not isinstance(value, str) or len(value) > MAX_STR_CHARS:
+        raise CodecError(f"{where}: expected a string of at most {MAX_STR_CHARS} characters")
+    return value
+
+
+_SCALARS = {bool: _check_bool, int: _expect_int, float: _check_float, str: _check_str}
+
+
+def _unpacker(tp, meta) -> typing.Callable[[typing.Any, str], typing.Any]:
+    """The function ``(value, where) -> field value`` that decodes and checks a field of type
+    ``tp`` (with its field metadata): the type is looked at once per field, not per message."""
+    if tp is np.ndarray:
+        return _array_unpacker(meta)
+    origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        if value is None:
-            return None
-        inner = [a for a in typing.get_args(tp) if a is not type(None)][0]
-        return _unpack_value(value, inner, meta, where)
+        inner = _unpacker([a for a in typing.get_args(tp) if a is not type(None)][0], meta)
+        return lambda value, where: None if value is None else inner(value, where)
     if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise CodecError(f"{where}: expected a map")
-        return _unpack_fields(tp, value, where, set())
+        def unpack_map(value, where):
+            if not isinstance(value, dict):
+                raise CodecError(f"{where}: expected a map")
+            return _unpack_fields(tp, value, where, frozenset())
+        return unpack_map
     if origin is tuple:
-        if not isinstance(value, list):
-            raise CodecError(f"{where}: expected a list")
-        if len(value) > MAX_LIST_ITEMS:
-            raise CodecError(f"{where}: {len(value)} items exceed the limit {MAX_LIST_ITEMS}")
-        item = typing.get_args(tp)[0]
-        return tuple(_unpack_value(v, item, {}, f"{where}[{n}]") for n, v in enumerate(value))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise CodecError(f"{where}: expected a boolean")
-        return value
-    if tp is int:
-        return _expect_int(value, where)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise CodecError(f"{where}: expected a number")
-        if not math.isfinite(value):
-            raise CodecError(f"{where}: non-finite value")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str) or len(value) > MAX_STR_CHARS:
-            raise CodecError(f"{where}: expected a string of at most {MAX_STR_CHARS} characters")
-        return value
+        unpack = _unpacker(typing.get_args(tp)[0], {})
+
+        def unpack_tuple(value, where):
+            if not isinstance(value, list):
+                raise CodecError(f"{where}: expected a list")
+            if len(value) > MAX_LIST_ITEMS:
+                raise CodecError(f"{where}: {len(value)} items exceed the limit "
+                                 f"{MAX_LIST_ITEMS}")
+            return tuple(unpack(v, f"{where}[{n}]") for n, v in enumerate(value))
+        return unpack_tuple
+    if tp in _SCALARS:
+        return _SCALARS[tp]
     raise TypeError(f"unsupported field type {tp!r}")  # a schema bug, not bad input
 
 
 @functools.cache
-def _schema(cls) -> tuple[dict, tuple, frozenset]:
-    """(type hints, fields, field names) of a message dataclass: resolving the hints of
-    postponed annotations is slow, and every received message needs them."""
+def _schema(cls) -> tuple[tuple, frozenset]:
+    """((name, unpacker) per field, field names) of a message dataclass, made once: resolving
+    the hints of postponed annotations is slow, and every received message needs them."""
+    hints = typing.get_type_hints(cls)
     fields = dataclasses.fields(cls)
-    return typing.get_type_hints(cls), fields, frozenset(f.name for f in fields)
+    return (tuple((f.name, _unpacker(hints[f.name], f.metadata)) for f in fields),
+            frozenset(f.name for f in fields))
 
 
-def _unpack_fields(cls, table: dict, where: str, envelope: set):
-    hints, fields, names = _schema(cls)
-    extra = set(table) - names - envelope
+def _unpack_fields(cls, table: dict, where: str, envelope: frozenset):
+    fields, names = _schema(cls)
+    extra = table.keys() - names - envelope
     if extra:
         raise CodecError(f"{where}: unknown fields {sorted(map(str, extra))}")
     if cls is Packet and isinstance(table.get("leader"), dict) and table["leader"].get(
             "leader") is not None:
         raise CodecError(f"{where}.leader: a relayed packet carries no relay of its own")
     kwargs = {}
-    for f in fields:
-        if f.name not in table:
-            raise CodecError(f"{where}: missing field {f.name!r}")
-        kwargs[f.name] = _unpack_value(table[f.name], hints[f.name], f.metadata,
-                                       f"{where}.{f.name}")
+    for name, unpack in fields:
+        if name not in table:
+            raise CodecError(f"{where}: missing field {name!r}")
+        kwargs[name] = unpack(table[name], f"{where}.{name}")
     return cls(**kwargs)
 
 
-_ENVELOPE = {"v", "kind", "role", "id", "step"}
+_ENVELOPE = frozenset({"v", "kind", "role", "id", "step"})
 
 
 def decode(raw: bytes, expect: type | None = None) -> Message:
