@@ -1,8 +1,9 @@
 """The ocean process: owns every true plant and the clock, and paces the lockstep.
 
 Per step k: publish ``clock`` and ``state/i`` for every follower; wait for ``cmd/i`` of step k
-from every member vehicle (wall-clock deadline); integrate every plant; publish ``plant`` (the
-truth of step k, for the supervisor). A vehicle without a command for step k is silent: its
+from every member vehicle (wall-clock deadline), integrating each vehicle's plant as soon as
+its command is in (the others are still computing), and the silent ones at the end; publish
+``plant`` (the truth of step k, for the supervisor). A vehicle without a command for step k is silent: its
 thrust is zeroed or held (scenario ``plant.silent_thrust``); its plant drifts on.
 
 With ``--realtime SPEED`` the ocean ticks on the wall clock instead (one step every T / SPEED
@@ -113,6 +114,36 @@ def run(args, scenario: Scenario, log) -> int:
             log.info("vehicle %d joins at step %d (%s)", i, step, cause)
             return json.dumps({"step": step}).encode()
 
+        def step_as_they_come(k: int) -> dict[int, np.ndarray | None]:
+            """Lockstep: waits for step k's commands from every member (or the deadline), and
+            integrates each vehicle's plant as soon as its command is in, while the others are
+            still computing; the silent ones are integrated by the caller. Returns what one
+            wait and one take of every command at the end would give."""
+            commands: dict[int, np.ndarray | None] = {}
+            deadline = time.monotonic() + args.deadline
+
+            def waiting() -> list[int]:
+                return [i for i in ids if i not in commands and members.expected(i, k)]
+
+            def news() -> bool:
+                return not waiting() or any(mailbox.has(topics.COMMAND, i, k)
+                                            for i in ids if i not in commands)
+
+            while True:
+                for i in ids:
+                    if i not in commands and mailbox.has(topics.COMMAND, i, k):
+                        commands[i] = mailbox.take(topics.COMMAND, i, k)
+                        plant.step_one(k, i, commands[i])
+                left = deadline - time.monotonic()
+                if not waiting() or left <= 0 or not mailbox.wait(news, left):
+                    break
+            for i in ids:    # in since the last sweep, or silent
+                if i not in commands:
+                    commands[i] = mailbox.take(topics.COMMAND, i, k)
+                    if commands[i] is not None:
+                        plant.step_one(k, i, commands[i])
+            return commands
+
         b.subscribe(topics.COMMAND, on_command, steps=window)
         b.subscribe(topics.CONTROL, on_control)
         b.watch_alive(live.on_change)
@@ -167,17 +198,16 @@ def run(args, scenario: Scenario, log) -> int:
             for i in ids:
                 b.publish(topics.STATE, i, k, codec.State(eta=states[i][0], nu=states[i][1]))
 
-            def ready(k=k) -> bool:
-                return all(mailbox.has(topics.COMMAND, i, k) or not members.expected(i, k)
-                           for i in ids)
-
             if args.realtime is None:
-                mailbox.wait(ready, args.deadline)
-                commands = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
+                commands = step_as_they_come(k)
                 silent = tuple(i for i in ids if commands[i] is None)
             else:
                 # Real time: step k lasts one tick of the wall clock, whoever is ready. A late
                 # command (of an earlier step) is applied from the step it arrived in.
+                def ready(k=k) -> bool:
+                    return all(mailbox.has(topics.COMMAND, i, k) or not members.expected(i, k)
+                               for i in ids)
+
                 tick_end = t_start + (k + 1 - args.start_step) * tick
                 mailbox.wait(ready, max(0.0, tick_end - time.monotonic()))
                 on_time = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
@@ -192,7 +222,11 @@ def run(args, scenario: Scenario, log) -> int:
                 if args.realtime is None:
                     for i in late:
                         members.drop(i)
-            plant.step(k, commands)
+            if args.realtime is None:
+                for i in silent:
+                    plant.step_one(k, i, None)
+            else:
+                plant.step(k, commands)
             p = plant.plants
             b.publish(topics.PLANT, None, k, codec.PlantTruth(
                 ids=ids,

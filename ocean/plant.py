@@ -101,24 +101,30 @@ class FleetPlant:
 
     def step(self, k: int, commands: dict[int, np.ndarray | None]) -> None:
         """Integrates every plant over [kT, (k+1)T] under its command (None: silent)."""
+        for i in sorted(self.plants):
+            self.step_one(k, i, commands.get(i))
+
+    def step_one(self, k: int, i: int, command: np.ndarray | None) -> None:
+        """Integrates plant i over [kT, (k+1)T] under ``command`` (None: silent). The plants
+        share nothing, so the ocean process steps each as its command arrives, in any order,
+        and gets what :meth:`step` gets."""
         cfg = self.scenario.plant
         t0 = k * self.dt
-        for i in sorted(self.plants):
-            p = self.plants[i]
-            tau = commands.get(i)
-            if tau is None:
-                tau = p.tau if cfg.silent_thrust == "hold" else np.zeros(model.DOF)
-            tau = np.asarray(tau, dtype=float)
-            nu = p.state[model.DOF:]
-            force0 = self.disturbance(p, t0, p.state)
-            current = None if self.current is None else self.current.in_plant(t0)
-            if current is None:
-                true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
-            else:
-                true_acc = np.array(model.derivative(p.state.tolist(), tau.tolist(), p.params,
-                                                     force0.tolist(), current)[model.DOF:])
-            nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
-            p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
-            p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
-                                     lambda t, x, p=p: self.disturbance(p, t0 + t, x), current)
-            p.tau = tau
+        p = self.plants[i]
+        tau = command
+        if tau is None:
+            tau = p.tau if cfg.silent_thrust == "hold" else np.zeros(model.DOF)
+        tau = np.asarray(tau, dtype=float)
+        nu = p.state[model.DOF:]
+        force0 = self.disturbance(p, t0, p.state)
+        current = None if self.current is None else self.current.in_plant(t0)
+        if current is None:
+            true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
+        else:
+            true_acc = np.array(model.derivative(p.state.tolist(), tau.tolist(), p.params,
+                                                 force0.tolist(), current)[model.DOF:])
+        nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
+        p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
+        p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
+                                 lambda t, x, p=p: self.disturbance(p, t0 + t, x), current)
+        p.tau = tau

@@ -143,6 +143,28 @@ def test_still_water_is_the_old_plant(smoke):
     assert np.array_equal(a.plants[1].state, b.plants[1].state)
 
 
+@pytest.mark.parametrize("order", [(1, 2, 3), (3, 1, 2), (2, 3, 1)])
+def test_plants_stepped_one_by_one_in_any_order_are_the_fleet_step(smoke, order):
+    """The ocean process integrates each plant as its command arrives (in arrival order, the
+    silent ones last): bit for bit what FleetPlant.step gives, in a current and with eq. 42's
+    disturbance, a silent vehicle holding its thrust."""
+    flow = _still_water_with(smoke, UniformCurrent("uniform", (0.2, -0.1, 0.0)),
+                             silent_thrust="hold")
+    flow = dataclasses.replace(flow, plant=dataclasses.replace(flow.plant, disturbance="eq42",
+                                                               perturbation=0.15))
+    whole, one_by_one = FleetPlant(flow), FleetPlant(flow)
+    rng = np.random.default_rng(4)
+    for k in range(30):
+        commands = {i: rng.normal(scale=40.0, size=5) for i in order[:-1]}   # the last: silent
+        whole.step(k, commands)
+        for i in order:
+            one_by_one.step_one(k, i, commands.get(i))
+    for i in order:
+        a, b = whole.plants[i], one_by_one.plants[i]
+        assert np.array_equal(a.state, b.state) and np.array_equal(a.tau, b.tau)
+        assert np.array_equal(a.tau_equivalent, b.tau_equivalent)
+
+
 # --- Gauss-Markov ---------------------------------------------------------------------------
 
 
