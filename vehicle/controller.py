@@ -162,15 +162,16 @@ class DrmpcController:
                 packet, fallback, costs = self._trigger(k, eta, nu, ref)
             outer_ms = 1e3 * (time.perf_counter() - t0)
         t0 = time.perf_counter()
-        tau, inner_failed, nu_ref = self._inner(k, eta, nu)
+        disturbance = self._disturbance()
+        tau, inner_failed, nu_ref = self._inner(k, eta, nu, disturbance)
         inner_ms = 1e3 * (time.perf_counter() - t0)
         self.tau_prev = tau
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
-                          disturbance=self._disturbance(), solve_ms=(outer_ms, inner_ms),
-                          costs=costs)
+                          disturbance=disturbance, solve_ms=(outer_ms, inner_ms), costs=costs)
 
     def _disturbance(self) -> np.ndarray:
+        """The FESO's estimate as a body force (N, N m; zero without the observer)."""
         if not self.config.feso.enabled:
             return np.zeros(model.DOF)
         return self.feso.body_disturbance()
@@ -235,8 +236,8 @@ class DrmpcController:
         idx = np.minimum(np.arange(self.n) + age, self.n - 1)
         return self.plan_nu[idx]
 
-    def _inner(self, k: int, eta: np.ndarray,
-               nu: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
+    def _inner(self, k: int, eta: np.ndarray, nu: np.ndarray,
+               disturbance: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
         c = self.config
         if self.plan_nu is None:
             nu_ref = np.zeros((self.n + 1, model.DOF))   # no reference yet: hold still
@@ -249,7 +250,7 @@ class DrmpcController:
         if np.max(np.abs(self.nu_bar - nu)) > TUBE_RESET:
             self.nu_bar = np.array(nu, dtype=float)
         if c.feso.enabled:
-            comp = -np.clip(self.feso.body_disturbance(), -inner.COMPENSATION_SHARE * self._tau_max,
+            comp = -np.clip(disturbance, -inner.COMPENSATION_SHARE * self._tau_max,
                             inner.COMPENSATION_SHARE * self._tau_max)
         else:
             comp = np.zeros(model.DOF)
