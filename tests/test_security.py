@@ -163,21 +163,14 @@ def test_router_command_and_two_linked_routers(tmp_path, processes):
     a = processes.router(tmp_path, "router-a", "--credentials", str(creds))
     b = processes.router(tmp_path, "router-b", "--credentials", str(creds), "--connect", a)
     assert (creds / access.DICTIONARY).is_file() and (creds.stat().st_mode & 0o777) == 0o700
-    ref = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
-                          "--in-process", "--no-record", "--out", str(tmp_path / "ref")],
-                         capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    assert ref.returncode == 0, ref.stderr[-2000:]
-    expected = json.loads((tmp_path / "ref" / "summary.json").read_text())
-
-    one = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
-                          "--no-record", "--connect", a, "--credentials", str(creds),
-                          "--out", str(tmp_path / "one")],
-                         capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    assert one.returncode == 0, one.stderr[-2000:]
-    got = json.loads((tmp_path / "one" / "summary.json").read_text())
-    assert {k: got[k] for k in SAME} == {k: expected[k] for k in SAME}
-
-    # host A: the supervisor with the ocean, leader and channel; host B: the vehicles
+    # the whole fleet through router A, and at the same time a fleet split across the two
+    # routers as if on two hosts (host A: the supervisor with the ocean, leader and channel;
+    # host B: the vehicles), while the in-process reference runs
+    one = subprocess.Popen([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                            "--no-record", "--connect", a, "--credentials", str(creds),
+                            "--out", str(tmp_path / "one")],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    processes.popens.append(one)
     sup = subprocess.Popen([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
                             "--no-record", "--connect", a, "--credentials", str(creds),
                             "--run", "split", "--start", "ocean,leader,channel",
@@ -188,10 +181,16 @@ def test_router_command_and_two_linked_routers(tmp_path, processes):
         env = {**os.environ, access.CREDENTIALS_ENV: str(creds / f"vehicle-{i}.json")}
         processes.start("vehicle", "--connect", b, "--run", "split", "--scenario", "smoke",
                         "--id", str(i), log=tmp_path / f"vehicle-{i}.log", env=env)
-    _, err = sup.communicate(timeout=RUN_TIMEOUT_S)
-    assert sup.returncode == 0, err[-2000:]
-    got = json.loads((tmp_path / "split" / "summary.json").read_text())
-    assert {k: got[k] for k in SAME} == {k: expected[k] for k in SAME}
+    ref = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                          "--in-process", "--no-record", "--out", str(tmp_path / "ref")],
+                         capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    expected = json.loads((tmp_path / "ref" / "summary.json").read_text())
+    for run, name in ((one, "one"), (sup, "split")):
+        _, err = run.communicate(timeout=RUN_TIMEOUT_S)
+        assert run.returncode == 0, f"{name}: {err[-2000:]}"
+        got = json.loads((tmp_path / name / "summary.json").read_text())
+        assert {k: got[k] for k in SAME} == {k: expected[k] for k in SAME}, name
 
 
 def test_a_process_without_its_credentials_says_so(tmp_path, processes):
