@@ -3,8 +3,8 @@
 Per step k: publish ``clock`` and ``state/i`` for every follower; wait for ``cmd/i`` of step k
 from every member vehicle (wall-clock deadline), integrating each vehicle's plant as soon as
 its command is in (the others are still computing), and the silent ones at the end; publish
-``plant`` (the truth of step k, for the supervisor). A vehicle without a command for step k is silent: its
-thrust is zeroed or held (scenario ``plant.silent_thrust``); its plant drifts on.
+``plant`` (the truth of step k, for the supervisor). A vehicle without a command for step k is
+silent: its thrust is zeroed or held (scenario ``plant.silent_thrust``); its plant drifts on.
 
 With ``--realtime SPEED`` the ocean ticks on the wall clock instead (one step every T / SPEED
 seconds) and waits for nobody: a command that misses its tick is counted late, and applied from
