@@ -13,12 +13,20 @@ from pathlib import Path
 
 import pytest
 
+from supervisor import inprocess
 from uuvsim import access, bus, scenario, topics
 
 
 @pytest.fixture(scope="session")
 def smoke():
     return scenario.load("smoke")
+
+
+@pytest.fixture(scope="session")
+def smoke_summary(smoke):
+    """The in-process run of smoke (its summary), the reference of several tests: read it,
+    never change it."""
+    return inprocess.run(smoke)
 
 
 def pid_alive(pid: int) -> bool:

@@ -17,7 +17,6 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
-from supervisor import inprocess
 from tests.conftest import pid_alive
 from uuvsim import access, bus, codec, scenario, topics
 
@@ -230,8 +229,9 @@ def _fuzz(endpoint: str, run: str, ids, credentials: Path) -> int:
     return sent
 
 
-def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smoke):
-    clean = inprocess.run(smoke)
+def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smoke,
+                                                    smoke_summary):
+    clean = smoke_summary
     out = tmp_path / "fuzz"
     p = supervisors.start(out, "--scenario", "smoke")
     _wait_step(out, 40)

@@ -9,11 +9,6 @@ from supervisor import inprocess
 from uuvsim import scenario
 
 
-@pytest.fixture(scope="module")
-def smoke_summary(smoke):
-    return inprocess.run(smoke)
-
-
 def test_smoke_converges(smoke_summary, smoke):
     assert smoke_summary["steps"] == smoke.steps
     for i, f in smoke_summary["followers"].items():

@@ -24,8 +24,8 @@ def _long_smoke(tmp_path, name: str = "smoke-long", faults: str = "") -> str:
     return str(path)
 
 
-def test_a_hang_shorter_than_the_deadline_costs_nothing(tmp_path, supervisors, smoke):
-    clean = inprocess.run(smoke)
+def test_a_hang_shorter_than_the_deadline_costs_nothing(tmp_path, supervisors, smoke_summary):
+    clean = smoke_summary
     out = tmp_path / "hang"
     p = supervisors.start(out, "--scenario", "smoke", "--no-record")   # deadline 5 s
     _wait_step(out, 60)
@@ -48,8 +48,10 @@ def test_a_hang_past_the_deadline_is_dropped_counted_and_rejoins(tmp_path):
     machine's speed."""
     path = _long_smoke(tmp_path, "smoke-stop", faults='[[faults]]\nat_s = 20.0\naction = "stop"'
                        '\ntarget = 2\n[[faults]]\nat_s = 30.0\naction = "cont"\ntarget = 2\n')
-    ref = inprocess.run(scenario.load(path))
-    s = _up(tmp_path / "stop", "--scenario", path, "--deadline", "3.0")
+    with ThreadPoolExecutor(1) as pool:   # the in-process reference alongside
+        reference = pool.submit(inprocess.run, scenario.load(path))
+        s = _up(tmp_path / "stop", "--scenario", path, "--deadline", "3.0")
+        ref = reference.result()
     assert s["trajectory_sha256"] == ref["trajectory_sha256"]
     assert s["followers"] == ref["followers"]
     f = s["followers"]["2"]
@@ -72,10 +74,11 @@ def _up(out, *args) -> dict:
 def test_scheduled_faults_land_on_their_step(tmp_path):
     """smoke-faults (a kill, a restart, an outage) through processes, twice and at once (each
     competing with the other for the cores): one hash, the in-process run's."""
-    ref = inprocess.run(scenario.load("smoke-faults"))
-    with ThreadPoolExecutor(2) as pool:
+    with ThreadPoolExecutor(3) as pool:
+        reference = pool.submit(inprocess.run, scenario.load("smoke-faults"))
         runs = list(pool.map(lambda n: _up(tmp_path / f"run{n}", "--scenario", "smoke-faults"),
                              (1, 2)))
+        ref = reference.result()
     for s in runs:
         assert s["trajectory_sha256"] == ref["trajectory_sha256"]
         assert s["followers"] == ref["followers"]
@@ -90,6 +93,11 @@ def test_terminal_faults_at_a_sim_time_and_their_replay(tmp_path, supervisors):
     """``kill 2 --at 40`` and ``restart 2 --at 50`` from the terminal give the run of the same
     faults written in the scenario; ``--faults-from`` its summary replays it."""
     path = _long_smoke(tmp_path)
+    written = _long_smoke(tmp_path, "written", faults='[[faults]]\nat_s = 40.0\naction = "kill"\n'
+                          'target = 2\n[[faults]]\nat_s = 50.0\naction = "restart"\ntarget = 2\n')
+    pool = ThreadPoolExecutor(1)    # the in-process run of the written faults, alongside
+    scheduled = pool.submit(inprocess.run, scenario.load(written))
+    pool.shutdown(wait=False)
     out = tmp_path / "terminal"
     # paused until the faults are scheduled: the machine's speed cannot make them late
     p = supervisors.start(out, "--scenario", path, "--no-record", "--paused")
@@ -107,10 +115,7 @@ def test_terminal_faults_at_a_sim_time_and_their_replay(tmp_path, supervisors):
     terminal = _summary(out)
     assert [(f["at_s"], f["action"], f["target"], f["source"]) for f in terminal["faults"]] == [
         (40.0, "kill", 2, "command"), (50.0, "restart", 2, "command")]
-    written = _long_smoke(tmp_path, "written", faults='[[faults]]\nat_s = 40.0\naction = "kill"\n'
-                          'target = 2\n[[faults]]\nat_s = 50.0\naction = "restart"\ntarget = 2\n')
-    scheduled = inprocess.run(scenario.load(written))
-    assert terminal["trajectory_sha256"] == scheduled["trajectory_sha256"]
+    assert terminal["trajectory_sha256"] == scheduled.result()["trajectory_sha256"]
     replay = _up(tmp_path / "replay", "--scenario", path, "--in-process",
                  "--faults-from", str(out / "summary.json"))
     assert replay["trajectory_sha256"] == terminal["trajectory_sha256"]
