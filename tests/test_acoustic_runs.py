@@ -4,6 +4,7 @@ takes every position from the ocean's states), and what the summary and the reco
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -14,9 +15,12 @@ from tests.test_integration import SAME
 
 
 def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
-    a = _up(tmp_path / "processes", "--scenario", "smoke-acoustic", "--duration", "30")
-    b = _up(tmp_path / "in-process", "--scenario", "smoke-acoustic", "--duration", "30",
-            "--in-process", "--no-record")
+    with ThreadPoolExecutor(2) as pool:   # the two runs at once
+        runs = pool.submit(_up, tmp_path / "processes", "--scenario", "smoke-acoustic",
+                           "--duration", "30")
+        b = _up(tmp_path / "in-process", "--scenario", "smoke-acoustic", "--duration", "30",
+                "--in-process", "--no-record")
+        a = runs.result()
     assert (a["mode"], b["mode"]) == ("processes", "in-process")
     assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
     ch = a["channel"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from rerun.chunk import RrdReader
@@ -34,9 +35,12 @@ def _column(reader: RrdReader, entity: str, column: str) -> dict[int, np.ndarray
 
 
 def test_smoke_current_through_processes_equals_in_process(tmp_path):
-    a = _up(tmp_path / "processes", "--scenario", "smoke-current", "--no-record")
-    b = _up(tmp_path / "in-process", "--scenario", "smoke-current", "--in-process",
-            "--no-record")
+    with ThreadPoolExecutor(2) as pool:   # the two runs at once
+        runs = pool.submit(_up, tmp_path / "processes", "--scenario", "smoke-current",
+                           "--no-record")
+        b = _up(tmp_path / "in-process", "--scenario", "smoke-current", "--in-process",
+                "--no-record")
+        a = runs.result()
     assert {k: a[k] for k in (*SAME, "ocean")} == {k: b[k] for k in (*SAME, "ocean")}
     assert [c["kind"] for c in a["ocean"]["currents"]] == ["gauss-markov", "vortex"]
     assert 0.2 < a["ocean"]["speed_m_s"]["mean"] < a["ocean"]["speed_m_s"]["max"] < 0.6

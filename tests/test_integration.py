@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from rerun.chunk import RrdReader
@@ -33,8 +34,10 @@ def _up(tmp_path, name, *args):
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("smoke")
-    procs, out = _up(tmp, "processes", "--scenario", "smoke")
-    ref, ref_out = _up(tmp, "in-process", "--scenario", "smoke", "--in-process")
+    with ThreadPoolExecutor(2) as pool:   # the two runs at once
+        runs = pool.submit(_up, tmp, "processes", "--scenario", "smoke")
+        ref, ref_out = _up(tmp, "in-process", "--scenario", "smoke", "--in-process")
+        procs, out = runs.result()
     return procs, out, ref, ref_out
 
 
