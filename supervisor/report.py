@@ -371,10 +371,6 @@ def _channel_model(c) -> str:
             f"{c.packet} packets, T_max {c.t_max} steps, loss {c.loss:g}")
 
 
-def _fmt(value, spec: str) -> str:
-    return "-" if value is None else format(value, spec)
-
-
 def markdown(run: Run) -> str:
     """report.md: the run's facts, Table 1 and the figures."""
     s, sc = run.summary, run.scenario
@@ -390,11 +386,11 @@ def markdown(run: Run) -> str:
              row("Periodic (1 per step)", [s["steps"]] * len(ids)),
              row("Self-triggered", [f[i]["broadcasts"] for i in ids]),
              row(f"max error t >= {summary_mod.SETTLE_S:g} s (m)",
-                 [_fmt(f[i]["max_error_after_30s_m"], ".4f") for i in ids]),
+                 [summary_mod.cell(f[i]["max_error_after_30s_m"], ".4f") for i in ids]),
              row(f"RMS error t >= {summary_mod.SETTLE_S:g} s (m)",
-                 [_fmt(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]),
+                 [summary_mod.cell(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]),
              row(f"settled (< {summary_mod.SETTLED_BELOW_M:g} m) at (s)",
-                 [_fmt(f[i]["settle_time_s"], ".1f") for i in ids]),
+                 [summary_mod.cell(f[i]["settle_time_s"], ".1f") for i in ids]),
              row("solver fallbacks", [f[i]["solver_fallbacks"] for i in ids]),
              row("silent steps", [f[i].get("silent_steps", 0) for i in ids])]
     ch = s["channel"]

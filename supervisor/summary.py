@@ -219,21 +219,22 @@ def write(summary: dict, out_dir: Path) -> Path:
     return write_json(Path(out_dir) / "summary.json", summary)
 
 
+def cell(value, spec: str) -> str:
+    """A number of a printed table as ``format(value, spec)``, or "-" where there is none."""
+    return "-" if value is None else format(value, spec)
+
+
 def table(summary: dict) -> str:
     """A Table-1-style printout: broadcasts and errors per follower."""
     ids = list(summary["followers"])
     rows = [("", *[f"UUV{i}" for i in ids])]
-
-    def fmt(v, spec):
-        return "-" if v is None else format(v, spec)
-
     f = summary["followers"]
     # what a periodic controller (H = 1) would send: one broadcast per step (Table 1's row)
     rows.append(("Periodic (1 per step)", *[str(summary["steps"]) for _ in ids]))
     rows.append(("Self-triggered", *[str(f[i]["broadcasts"]) for i in ids]))
-    rows.append(("max err t>=30s (m)", *[fmt(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
-    rows.append(("rms err t>=30s (m)", *[fmt(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
-    rows.append(("settled (< 0.1 m) at", *[fmt(f[i]["settle_time_s"], ".1f") + " s"
+    rows.append(("max err t>=30s (m)", *[cell(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
+    rows.append(("rms err t>=30s (m)", *[cell(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
+    rows.append(("settled (< 0.1 m) at", *[cell(f[i]["settle_time_s"], ".1f") + " s"
                                            for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
     rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))

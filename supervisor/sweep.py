@@ -380,17 +380,16 @@ def _text(table: pa.Table, keys: list[str]) -> str:
     head = [*keys, "seed", "broadcasts", "max err m", "rms err m", "settled s", "delivered",
             "delay", "bytes", "wall s"]
     lines = []
-
-    def num(value, spec: str) -> str:
-        return "-" if value is None else format(value, spec)
-
     for n in range(table.num_rows):
         lines.append([*(str(data[k][n]) for k in keys), str(data["seed"][n]),
-                      f"{data['broadcasts_mean'][n]:.1f}", num(data["max_error_m"][n], ".4f"),
-                      num(data["rms_error_m"][n], ".4f"), f"{data['settle_time_s'][n]:.1f}",
-                      num(data["delivered_share"][n], ".1%"),
-                      num(data["mean_delay_steps"][n], ".2f"),
-                      num(data["mean_packet_bytes"][n], ".0f"), f"{data['wall_s'][n]:.1f}"])
+                      f"{data['broadcasts_mean'][n]:.1f}",
+                      summary_mod.cell(data["max_error_m"][n], ".4f"),
+                      summary_mod.cell(data["rms_error_m"][n], ".4f"),
+                      f"{data['settle_time_s'][n]:.1f}",
+                      summary_mod.cell(data["delivered_share"][n], ".1%"),
+                      summary_mod.cell(data["mean_delay_steps"][n], ".2f"),
+                      summary_mod.cell(data["mean_packet_bytes"][n], ".0f"),
+                      f"{data['wall_s'][n]:.1f}"])
     widths = [max(len(r[c]) for r in [head, *lines]) for c in range(len(head))]
     return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(r, widths, strict=True))
                      for r in [head, *lines])
