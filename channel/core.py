@@ -25,11 +25,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uuvsim import seeds
 from uuvsim.codec import OUTCOME_FIELDS, ChannelTotals, Delivery, LinkEvent, Packet
 from uuvsim.compact import CompactCodec, float64_bytes
 from uuvsim.scenario import LEADER_ID, Scenario
-
-SEED_LINKS = 3
 
 
 @dataclass(order=True)
@@ -54,8 +53,7 @@ class UniformDelay:
 
 def link_rng(scenario: Scenario, j: int, i: int) -> np.random.Generator:
     """The generator of the link j -> i: its own stream, seeded from (seed, j, i)."""
-    return np.random.Generator(np.random.PCG64(
-        np.random.SeedSequence([scenario.seed, SEED_LINKS, j, i])))
+    return seeds.rng(scenario.seed, seeds.LINKS, j, i)
 
 
 class Channel:

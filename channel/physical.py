@@ -43,14 +43,13 @@ import numpy as np
 from channel import acoustics
 from channel.core import Channel, link_rng
 from leader.path import ReferencePath
+from uuvsim import seeds
 from uuvsim.codec import Delivery, LinkEvent, Packet
 from uuvsim.compact import size as compact_size
 from uuvsim.scenario import LEADER_ID, Scenario
 
 #: Tolerance (s) when a time falls on a step boundary.
 TIME_EPS = 1e-9
-#: Seed stream of the nodes' own generators (aloha jitter), beside channel.core.SEED_LINKS.
-SEED_NODES = 4
 
 
 @dataclass
@@ -101,8 +100,7 @@ class PhysicalChannel(Channel):
         receivers = scenario.follower_ids   # the virtual leader hears nobody
         links = [(j, i) for j in self.nodes for i in receivers if i != j]
         self.rngs = {(j, i): link_rng(scenario, j, i) for j, i in links}
-        self.node_rngs = {j: np.random.Generator(np.random.PCG64(
-            np.random.SeedSequence([scenario.seed, SEED_NODES, j]))) for j in self.nodes}
+        self.node_rngs = {j: seeds.rng(scenario.seed, seeds.NODES, j) for j in self.nodes}
         self.bursts = {e: acoustics.GilbertElliott(cfg.burst_p, cfg.burst_r, cfg.burst_loss_good,
                                                    cfg.burst_loss_bad)
                        for e in links if e in self.edges}

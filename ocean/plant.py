@@ -17,18 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ocean.current import CurrentField
-from uuvsim import model
+from uuvsim import model, seeds
 from uuvsim.scenario import Scenario
-
-#: Sub-streams of the scenario seed (one place for each, so draws never overlap).
-SEED_PERTURBATION = 1
-SEED_INITIAL_STATE = 2
-SEED_CURRENT = 3
-
-
-def vehicle_rng(seed: int, purpose: int, *ident: int) -> np.random.Generator:
-    """An independent generator for (seed, purpose, ids)."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, purpose, *ident])))
 
 
 def current_field(scenario: Scenario) -> CurrentField | None:
@@ -37,7 +27,7 @@ def current_field(scenario: Scenario) -> CurrentField | None:
     if not scenario.ocean.currents:
         return None
     return CurrentField(scenario.ocean.currents, scenario.dt_s, scenario.steps,
-                        lambda n: vehicle_rng(scenario.seed, SEED_CURRENT, n))
+                        lambda n: seeds.rng(scenario.seed, seeds.CURRENT, n))
 
 
 def initial_state(scenario: Scenario, ident: int) -> np.ndarray:
@@ -48,7 +38,7 @@ def initial_state(scenario: Scenario, ident: int) -> np.ndarray:
     if f.initial_eta is not None:
         state[:model.DOF] = f.initial_eta
     else:
-        rng = vehicle_rng(scenario.seed, SEED_INITIAL_STATE, ident)
+        rng = seeds.rng(scenario.seed, seeds.INITIAL_STATE, ident)
         fleet = scenario.fleet
         state[model.X] = rng.uniform(*fleet.initial_x)
         state[model.Y] = rng.uniform(*fleet.initial_y)
@@ -78,7 +68,7 @@ class FleetPlant:
         self.plants: dict[int, Plant] = {}
         for i in scenario.follower_ids:
             params = model.perturbed(model.NOMINAL, cfg.perturbation,
-                                     vehicle_rng(scenario.seed, SEED_PERTURBATION, i))
+                                     seeds.rng(scenario.seed, seeds.PERTURBATION, i))
             self.plants[i] = Plant(i, params, initial_state(scenario, i),
                                    np.zeros(model.DOF), np.zeros(model.DOF))
 

@@ -29,12 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from supervisor import inprocess
-from uuvsim import node, scenario
+from uuvsim import node, scenario, seeds
 from vehicle.outer import OuterNmpc
 
 #: The derived margin is this many times the largest spread of V measured.
 SAFETY = 10.0
-SEED_STARTS = 11
 
 
 def spreads(controller, starts: int, kick: float, rng: np.random.Generator) -> dict:
@@ -76,7 +75,7 @@ def spreads(controller, starts: int, kick: float, rng: np.random.Generator) -> d
 def measure(sc, at_s: float, starts: int, kick: float) -> dict:
     controllers: dict = {}
     inprocess.run(scenario.with_overrides(sc, duration_s=at_s), controllers=controllers)
-    rng = np.random.default_rng([sc.seed, SEED_STARTS])
+    rng = seeds.rng(sc.seed, seeds.MARGIN_STARTS)
     per = {i: spreads(ctrl, starts, kick, rng) for i, ctrl in sorted(controllers.items())
            if ctrl.last_problem is not None}
     largest = max(max(r["v1_spread"], r["vh_spread"]) for r in per.values())

@@ -1,0 +1,30 @@
+"""The run's random streams: every generator is seeded from (the scenario's seed, a purpose,
+ids), with one purpose number per use, all of them here. A run is then a pure function of
+(scenario, seed) whatever the order things are drawn in, and a new use never changes the draws
+of another.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: ocean.plant: each follower's plant parameters (ids: the follower).
+PERTURBATION = 1
+#: ocean.plant: a follower's start drawn in the start box (ids: the follower).
+INITIAL_STATE = 2
+#: ocean.current: each component of the scenario's current (ids: its index).
+CURRENT = 3
+#: channel: each link j -> i (ids: j, i). The same number as the current's (so it was first
+#: written, and changing it would change every run). The streams still differ, but only
+#: because a receiver i is never 0 (the virtual leader hears nobody): SeedSequence pads its
+#: entropy with zeros, so a component n's [seed, 3, n] is the link (n, 0)'s [seed, 3, n, 0].
+LINKS = 3
+#: channel.physical: each node's own draws, the ALOHA jitter (ids: the node).
+NODES = 4
+#: supervisor.margin: the perturbed starts of the trigger-margin measurement (no ids).
+MARGIN_STARTS = 11
+
+
+def rng(seed: int, purpose: int, *ids: int) -> np.random.Generator:
+    """The independent generator of (seed, purpose, ids)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, purpose, *ids])))
