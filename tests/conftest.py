@@ -17,6 +17,11 @@ from supervisor import inprocess
 from uuvsim import access, bus, scenario, topics
 
 
+def pytest_addoption(parser):
+    parser.addoption("--bless", action="store_true",
+                     help="re-make tests/golden/*.json from this run (tests/test_golden.py)")
+
+
 @pytest.fixture(scope="session")
 def smoke():
     return scenario.load("smoke")
