@@ -54,6 +54,7 @@ class SummaryBuilder:
         self._current_max = {i: 0.0 for i in self.ids}
         self.broadcasts = {i: 0 for i in self.ids}
         self.fallbacks = {i: 0 for i in self.ids}
+        self.budget_hits = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
         self.deadline_misses = {i: 0 for i in self.ids}
         #: Steps with no command of the follower applied (dead, hung, late, not yet joined).
@@ -126,10 +127,12 @@ class SummaryBuilder:
                                             "event": event, "cause": cause})
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool,
-                      solve_ms: tuple[float, float] | None = None) -> None:
-        """One step's telemetry of follower i; ``solve_ms``: (outer, inner) solve times."""
+                      solve_ms: tuple[float, float] | None = None, budget_hits: int = 0) -> None:
+        """One step's telemetry of follower i; ``solve_ms``: (outer, inner) solve times;
+        ``budget_hits``: outer variants that ended on their iteration budget."""
         self.broadcasts[i] += int(triggered)
         self.fallbacks[i] += int(fallback)
+        self.budget_hits[i] += int(budget_hits)
         if solve_ms is not None:
             if triggered:
                 self._outer_ms.append(float(solve_ms[0]))
@@ -149,6 +152,7 @@ class SummaryBuilder:
                 "settle_time_s": round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6),
                 "final_error_m": self._final[i],
                 "solver_fallbacks": self.fallbacks[i],
+                "outer_budget_hits": self.budget_hits[i],
                 "restarts": self.restarts[i],
                 "deadline_misses": self.deadline_misses[i],
                 "silent_steps": self.silent_steps[i],
@@ -208,11 +212,14 @@ def _foreign(summary: dict) -> str:
 
 
 def _stats(values: list[float]) -> dict | None:
-    """Median, 95th percentile and count of solve times (ms), or None without any."""
+    """Median, 95th and 99th percentiles, maximum and count of solve times (ms), or None
+    without any."""
     if not values:
         return None
     return {"median": round(float(np.median(values)), 4),
-            "p95": round(float(np.percentile(values, 95)), 4), "n": len(values)}
+            "p95": round(float(np.percentile(values, 95)), 4),
+            "p99": round(float(np.percentile(values, 99)), 4),
+            "max": round(float(np.max(values)), 4), "n": len(values)}
 
 
 def write(summary: dict, out_dir: Path) -> Path:
@@ -237,6 +244,7 @@ def table(summary: dict) -> str:
     rows.append(("settled (< 0.1 m) at", *[cell(f[i]["settle_time_s"], ".1f") + " s"
                                            for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
+    rows.append(("outer budget hits", *[str(f[i].get("outer_budget_hits", 0)) for i in ids]))
     rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)

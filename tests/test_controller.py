@@ -43,8 +43,8 @@ def test_outer_failure_falls_back_to_the_shifted_plan(smoke, monkeypatch):
     plan = c.plan_nu.copy()
     step = c.plan_step
 
-    def fail(self, interval, *args):
-        self.last_status[interval] = "ipopt: Infeasible_Problem_Detected"
+    def fail(self, interval, *args, **kwargs):
+        self.last_status[interval] = "gauss-newton: QP failed"
         return outer.OuterSolution(interval, np.inf, np.empty((0, 5)), np.empty((0, 5)),
                                    np.empty((0, 5)), ok=False)
 

@@ -20,6 +20,9 @@ from rerun.chunk import RrdReader
 from tests.conftest import pid_alive
 from uuvsim import access, bus, codec, scenario, topics
 
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 TIMEOUT_S = 240
 
 #: Re-convergence after a restart (measured on 2 cores: 29.8 s from 21.9 m off, 20.8 s from
@@ -182,14 +185,14 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
                                            np.zeros((15, 5)))),
         "rx": codec.Inbox(packets=(codec.Packet(0, 0, 1, np.full((16, 5), np.nan),
                                                 np.zeros((15, 5))),)),
-        "telemetry": codec.Telemetry(True, 1, False, np.full(5, np.nan), np.zeros(5),
+        "telemetry": codec.Telemetry(True, 1, False, 0, np.full(5, np.nan), np.zeros(5),
                                      np.zeros(5), np.zeros(2), np.zeros(3)),
         "clock": None, "plant": None, "channel": None, "health": None, "control": None,
     }[stream.name]
     valid = {"state": codec.State(eta=np.zeros(5), nu=np.zeros(5)),
              "cmd": codec.Command(tau=np.zeros(5)), "tx": codec.Tx(packet=None),
              "rx": codec.Inbox(packets=()),
-             "telemetry": codec.Telemetry(True, 1, False, *[np.zeros(5)] * 3, np.zeros(2),
+             "telemetry": codec.Telemetry(True, 1, False, 0, *[np.zeros(5)] * 3, np.zeros(2),
                                           np.zeros(3)),
              "clock": codec.Clock(t_s=0.0),
              "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), ()),

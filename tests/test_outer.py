@@ -93,7 +93,10 @@ GN_MOVE_ATOL = 1e-4
 
 @pytest.fixture(scope="module")
 def solvers(smoke):
-    c = smoke.controller
+    """Gauss-Newton with iterations enough to converge from a held-velocity start (the
+    accuracy tests compare converged solutions; bounded work is tested on its own), and
+    ipopt."""
+    c = dataclasses.replace(smoke.controller, outer_iterations=40, outer_budget=200)
     offset = np.asarray(smoke.follower(1).offset)
     make = [lambda solver: outer.OuterNmpc(dataclasses.replace(c, solver=solver), smoke.dt_s,
                                            offset, [np.zeros(5)])]
@@ -132,26 +135,61 @@ def test_gauss_newton_agrees_with_ipopt(solvers, smoke, position_sd, velocity_sd
         {h: s.cost for h, s in b.items()}, *rule)
 
 
-def test_a_transient_gauss_newton_cannot_finish_goes_to_ipopt(solvers, smoke):
-    # Far off and with the terminal set active: Gauss-Newton does not converge in
-    # GN_MAX_ITERATIONS from a held-velocity start, and the variant is solved by ipopt instead.
-    gn, ip, offset = solvers
+def _meets_eq19(sol, nu_prev, c, tol=1e-7):
+    assert np.all(np.abs(sol.nu) <= np.asarray(c.nu_max) + tol)
+    assert np.all(np.abs(sol.dnu) <= np.asarray(c.dnu_max) + tol)
+    np.testing.assert_allclose(sol.nu, nu_prev + np.cumsum(sol.dnu, axis=0), atol=tol)
+
+
+def test_a_transient_ends_on_its_budget_with_a_plan_that_meets_eq19(solvers, smoke):
+    # Far off and with the terminal set active, Gauss-Newton does not converge in
+    # outer_iterations: its last iterate is the plan (never ipopt), inside every bound of eq. 19,
+    # and it costs no less than ipopt's optimum of the same problem (it is a feasible point).
+    _, ip, offset = solvers
+    c = smoke.controller
+    gn = outer.OuterNmpc(c, smoke.dt_s, offset, [np.zeros(5)])
     eta0, nu0, ref, nb = _case(smoke, offset, 2.0, 0.2)
-    x0 = gn.initial_guess(eta0, nu0, np.tile(nu0, (smoke.controller.horizon, 1)))
+    x0 = gn.initial_guess(eta0, nu0, np.tile(nu0, (c.horizon, 1)))
     a = gn.solve(1, eta0, nu0, ref, [nb], x0)
     b = ip.solve(1, eta0, nu0, ref, [nb], x0)
-    assert gn.last_status[1] == outer.BY_IPOPT
-    assert a.ok and a.cost == pytest.approx(b.cost, rel=1e-9)
+    assert gn.last_status[1] == outer.BY_BUDGET and gn.last_iterations == c.outer_iterations
+    assert a.ok and b.ok
+    _meets_eq19(a, nu0, c)
+    assert b.cost * (1 - 1e-6) <= a.cost <= 1.5 * b.cost
 
 
+def test_the_budget_bounds_a_triggers_iterations(smoke):
+    # Every variant of a transient trigger: at most outer_iterations each, outer_budget in all
+    # but for the one iteration each variant takes once the budget is spent.
+    c = smoke.controller
+    offset = np.asarray(smoke.follower(1).offset)
+    gn = outer.OuterNmpc(c, smoke.dt_s, offset, [np.zeros(5)])
+    eta0, nu0, ref, nb = _case(smoke, offset, 2.0, 0.2)
+    x0 = gn.initial_guess(eta0, nu0, np.tile(nu0, (c.horizon, 1)))
+    out = gn.solve_all(eta0, nu0, ref, [nb], x0)
+    assert set(out) == set(range(1, c.h_max + 1))
+    assert c.outer_budget <= gn.last_trigger_iterations <= c.outer_budget + c.h_max - 1
+    assert all(gn.last_status[h] == outer.BY_BUDGET for h in out)
+    for sol in out.values():
+        _meets_eq19(sol, nu0, c)
+
+
+@pytest.mark.slow
 def test_gauss_newton_and_ipopt_fly_the_same_closed_loop(smoke):
-    # 30 s of smoke: the transient (ipopt takes the variants Gauss-Newton cannot finish) and
-    # the approach to the formation. Same broadcasts, errors equal to GN_MOVE_ATOL-level drift.
+    # 30 s of smoke: the transient, where Gauss-Newton's iterations run out and it flies its
+    # budget iterate while ipopt converges, and the approach to the formation. Rule (20) then
+    # compares inexact costs, so the broadcasts may differ by a trigger or two (measured: 56, 51,
+    # 55 against 55, 49, 54); the followers in formation by 30 s end within millimetres
+    # (measured 0 and 2.7 mm apart), UUV3, still approaching 1.9 m off, within 10 % (measured
+    # 1.97 against 1.86 m).
     short = scenario.with_overrides(smoke, duration_s=30.0)
     runs = {solver: inprocess.run(dataclasses.replace(short, controller=dataclasses.replace(
         short.controller, solver=solver))) for solver in outer.SOLVERS}
     gn, ip = runs["gauss-newton"]["followers"], runs["ipopt"]["followers"]
     for i in gn:
-        assert gn[i]["broadcasts"] == ip[i]["broadcasts"], i
-        assert gn[i]["final_error_m"] == pytest.approx(ip[i]["final_error_m"], abs=1e-3), i
+        assert abs(gn[i]["broadcasts"] - ip[i]["broadcasts"]) <= 3, i
+        a, b = gn[i]["final_error_m"], ip[i]["final_error_m"]
+        assert abs(a - b) <= max(5e-3, 0.1 * b), (i, a, b)
         assert gn[i]["solver_fallbacks"] == ip[i]["solver_fallbacks"] == 0
+        assert ip[i]["outer_budget_hits"] == 0
+    assert sum(f["outer_budget_hits"] for f in gn.values()) > 0

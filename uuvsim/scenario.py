@@ -110,14 +110,21 @@ class ControllerConfig:
     #: inside its own broadcast, so that followers that do not hear the leader take eta_0 from
     #: it rather than from a neighbour's prediction minus its offset (no extra message).
     relay_leader: bool = False
-    #: Outer NMPC solver: Gauss-Newton SQP (ipopt where it does not converge), or ipopt alone
-    #: (the exact reference). See vehicle.outer.
+    #: Outer NMPC solver: Gauss-Newton SQP with bounded work (the default), or ipopt (the
+    #: exact reference, never called by the default). See vehicle.outer.
     solver: Solver = "gauss-newton"
+    #: Gauss-Newton iterations one variant H may take, and all the variants of one trigger
+    #: together (each takes at least one). Where they are spent the last iterate is used
+    #: (vehicle.outer, counted as outer_budget_hits): the work of a trigger is bounded.
+    outer_iterations: int = 4
+    outer_budget: int = 8
     feso: FesoConfig = field(default_factory=FesoConfig)
 
     def check(self, where: str) -> None:
         _positive_int(self.horizon, f"{where}.horizon")
         _positive_int(self.h_max, f"{where}.h_max")
+        _positive_int(self.outer_iterations, f"{where}.outer_iterations")
+        _positive_int(self.outer_budget, f"{where}.outer_budget")
         if self.h_max > self.horizon:
             raise ScenarioError(f"{where}.h_max: must not exceed horizon ({self.horizon})")
         if self.hbar < 1.0:

@@ -53,6 +53,8 @@ class StepOutput:
     #: At a trigger, the costs rule (20) compared: [V^1, V^{H*}, V^{H_max}] (NaN where a variant
     #: was not solved: the search stops at the first H it accepts); all NaN at other steps.
     costs: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    #: At a trigger, the variants whose Gauss-Newton iterations ran out (vehicle.outer).
+    budget_hits: int = 0
 
 
 class DrmpcController:
@@ -89,7 +91,7 @@ class DrmpcController:
         self.started = False
         self.last_problem = None
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
-                         "outer_solves": 0, "outer_by_ipopt": 0}
+                         "outer_solves": 0, "outer_budget_hits": 0}
 
     # --- life cycle --------------------------------------------------------------------------
 
@@ -151,7 +153,7 @@ class DrmpcController:
         if self.config.relay_leader:
             self.table.receive([p.leader for p in packets if p.sender in self.senders
                                 and p.leader is not None and p.leader.sender == LEADER_ID])
-        packet, triggered, fallback = None, False, False
+        packet, triggered, fallback, budget_hits = None, False, False, 0
         costs = np.full(3, np.nan)
         outer_ms = 0.0
         if k >= self.next_trigger:
@@ -159,7 +161,7 @@ class DrmpcController:
             ref = self.leader_reference(k, eta[model.PSI])
             if ref is not None:
                 triggered = True
-                packet, fallback, costs = self._trigger(k, eta, nu, ref)
+                packet, fallback, costs, budget_hits = self._trigger(k, eta, nu, ref)
             outer_ms = 1e3 * (time.perf_counter() - t0)
         t0 = time.perf_counter()
         disturbance = self._disturbance()
@@ -168,7 +170,8 @@ class DrmpcController:
         self.tau_prev = tau
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
-                          disturbance=disturbance, solve_ms=(outer_ms, inner_ms), costs=costs)
+                          disturbance=disturbance, solve_ms=(outer_ms, inner_ms), costs=costs,
+                          budget_hits=budget_hits)
 
     def _disturbance(self) -> np.ndarray:
         """The FESO's estimate as a body force (N, N m; zero without the observer)."""
@@ -176,9 +179,9 @@ class DrmpcController:
             return np.zeros(model.DOF)
         return self.feso.body_disturbance()
 
-    def _trigger(self, k: int, eta, nu, ref) -> tuple[Packet, bool, np.ndarray]:
-        """Solves the outer problem and picks H*: the packet, whether it fell back, and the
-        costs rule (20) compared (StepOutput.costs)."""
+    def _trigger(self, k: int, eta, nu, ref) -> tuple[Packet, bool, np.ndarray, int]:
+        """Solves the outer problem and picks H*: the packet, whether it fell back, the costs
+        rule (20) compared (StepOutput.costs) and the variants that spent their iterations."""
         c = self.config
         nbs = self.neighbour_predictions(k, eta[model.PSI])
         nb_eta = [None if nb is None else nb[0] for nb in nbs]
@@ -205,8 +208,8 @@ class DrmpcController:
         solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted,
                                          nu_now=nu if c.first_move == "applied" else None)
         self.counters["outer_solves"] += len(solutions)
-        self.counters["outer_by_ipopt"] += sum(
-            self.outer.last_status.get(h) == outer.BY_IPOPT for h in solutions)
+        budget_hits = sum(self.outer.last_status.get(h) == outer.BY_BUDGET for h in solutions)
+        self.counters["outer_budget_hits"] += budget_hits
         chosen = outer.choose_interval({h: s.cost for h, s in solutions.items()},
                                        c.trigger_tolerance_abs, c.trigger_tolerance_rel)
         best = solutions[chosen]
@@ -226,7 +229,7 @@ class DrmpcController:
         self.counters["broadcasts"] += 1
         relayed = self.table.newest.get(LEADER_ID) if c.relay_leader else None
         return Packet(sender=self.ident, sent_step=k, interval=chosen, eta=eta_plan,
-                      nu=nu_plan, leader=relayed), fallback, costs
+                      nu=nu_plan, leader=relayed), fallback, costs, budget_hits
 
     def _shifted_plan(self, k: int) -> np.ndarray | None:
         """The previous plan shifted to step k, its last velocity held (eq. 30's candidate)."""

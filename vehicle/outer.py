@@ -31,13 +31,19 @@ Choices where the paper is open (README "Choices"):
 One problem, two solvers (``controller.solver``):
 
 - ``"gauss-newton"`` (default): Gauss-Newton SQP on the residual form of the cost, condensed
-  onto the moves u and the slack (eta(u) by single shooting through f1), each QP (76
-  variables) solved by the dense active-set solver daqp; from the shifted previous plan, with a
-  backtracking line search on an exact L1 merit function, until the step is below GN_STEP_TOL.
-  A variant that has not converged after GN_MAX_ITERATIONS (a transient in which the soft
-  terminal set is active: Gauss-Newton linearises its quadratic constraint and converges slowly
-  there) is solved by ipopt instead, from the last iterate. Every decision counts iterations,
-  never time, so a run stays a pure function of its inputs;
+  onto the variant's free moves u and the slack (eta(u) by single shooting through f1), each
+  QP solved by the dense active-set solver daqp, warm-started from the variant's last active
+  set; from a start that meets every bound of eq. 19 (the shifted previous plan, rate-limited
+  into the variant's hold), with a backtracking line search on an exact L1 merit function,
+  until the step is below GN_STEP_TOL. Its work is bounded: at most
+  ``controller.outer_iterations`` per variant and ``outer_budget`` per trigger (each variant
+  at least one). Far from the formation the iterations stall rather than converge (the
+  Gauss-Newton model of the rotating kinematics is poor for large heading changes: the line
+  search takes steps of 1/16 to 1/32 and the merit falls by 1e-5 per iteration), so where
+  they are spent the last iterate is the plan (status BY_BUDGET, counted as
+  ``outer_budget_hits``): every iterate is feasible, and the next trigger goes on from it, as a
+  real-time iteration does. It never calls ipopt. Every decision counts iterations, never time,
+  so a run stays a pure function of its inputs;
 - ``"ipopt"``: the exact-Hessian interior point reference for every variant.
 
 The problem is defined once, in multiple-shooting variables, in stage order: U_s = u_s (5) and
@@ -64,9 +70,8 @@ from vehicle import qp
 THETA_LIMIT = 1.0
 THETA_PENALTY = 1e3
 #: Gauss-Newton: converged when the step (infinity norm over every variable) is below
-#: GN_STEP_TOL; after GN_MAX_ITERATIONS the variant goes to ipopt.
+#: GN_STEP_TOL (its iteration limits are ControllerConfig.outer_iterations and outer_budget).
 GN_STEP_TOL = 1e-5
-GN_MAX_ITERATIONS = 4
 #: A relaxed QP step (without the nu box) is taken if it leaves nu inside the box to this
 #: accuracy (daqp's primal tolerance), else the QP is solved with the box.
 NU_BOX_SLACK = 1e-9
@@ -107,8 +112,10 @@ _IPOPT_WARM = {
     "ipopt.warm_start_slack_bound_push": 1e-6,
 }
 _OK_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
-#: last_status values of a solved variant (the names of the solvers, uuvsim.scenario.SOLVERS).
+#: last_status values of a solved variant: the names of the solvers (uuvsim.scenario.SOLVERS),
+#: and Gauss-Newton's iterate at the end of its iterations.
 BY_GAUSS_NEWTON, BY_IPOPT = SOLVERS
+BY_BUDGET = "budget"
 
 
 @dataclass(frozen=True)
@@ -181,6 +188,67 @@ class _ShootingPoint:
         return self.cost + mu * self.violation
 
 
+class _VariantQp:
+    """The QP of one variant's Gauss-Newton step, on its free moves and the slack, with what
+    its last solve leaves for the next (in this trigger or the next): daqp's working set, a
+    warm start (successive QPs of a variant differ little, and in a transient dozens of bounds
+    are active, which a cold dual active-set start adds one at a time).
+
+    Variables [du (free moves); dslack]; simple bounds on all of them, then the rows: the nu
+    box of each free stage (L m restricted to the free moves) and the terminal set (last row,
+    filled per step). Near the formation the nu box is inactive and daqp's set-up, which grows
+    with the rows, is half as long without it: the QP is solved first with the terminal row
+    only and taken if its step stays inside the box (it is then the whole QP's solution: the
+    QP is convex), else solved with every row, and straight away with every row while the
+    variant's last QP had one of the box's active (measured: keeping only the active rows
+    and adding the violated ones takes 1.6 solves per step in a transient, and is slower).
+    """
+
+    def __init__(self, free: np.ndarray, lm: np.ndarray):
+        #: The variant's free moves (indices into the N*5 moves) and L m on them.
+        self.free = free
+        self.lm = lm
+        nf = free.size
+        self.hess = np.zeros((nf + 1, nf + 1))
+        self.hess[-1, -1] = GN_SLACK_CURVATURE
+        self.rows = np.zeros((nf + 1, nf + 1))
+        self.rows[:-1, :-1] = lm
+        #: daqp's flags of every bound and row (0 inactive, 1 active at the upper bound, 3 at
+        #: the lower one), and the multipliers of the last solution (0 for rows left out).
+        self.sense = np.zeros(2 * nf + 2, dtype=np.int32)
+        self.multipliers = np.zeros(2 * nf + 2)
+        self.box_active = False
+        #: The QP without the nu box: the simple bounds and the terminal row.
+        self._relaxed = np.r_[np.arange(nf + 1), 2 * nf + 1]
+        self._terminal_row = np.array([nf])
+
+    def solve(self, q, upper, lower, nu_now, nu_max) -> tuple[np.ndarray, bool]:
+        """The step [du; dslack] and whether daqp solved it. ``upper``, ``lower``: every bound
+        and row, as for the whole QP; ``nu_now``, ``nu_max``: nu of the free stages now, and
+        its bound."""
+        nf = self.free.size
+        keep = None
+        if not self.box_active:
+            keep = self._relaxed
+            dx, solved, lam = qp.solve(self.hess, q, self.rows[self._terminal_row],
+                                       upper[keep], lower[keep], self.sense[keep])
+            if solved and np.any(np.abs(nu_now + self.lm @ dx[:-1]) > nu_max + NU_BOX_SLACK):
+                keep = None
+        if keep is None:
+            dx, solved, lam = qp.solve(self.hess, q, self.rows, upper, lower, self.sense)
+        if not solved:
+            return dx, False
+        m = self.multipliers
+        if keep is None:
+            m[:] = lam
+        else:
+            m[:] = 0.0
+            m[keep] = lam
+        self.sense[:] = np.where(m > 0, 1, np.where(m < 0, 3, 0))  # daqp: lam < 0 at lower
+        self.box_active = bool(np.any(m[nf + 1:-1] != 0.0))
+        return dx, True
+
+
 class OuterNmpc:
     """P_{i,1} for one vehicle with ``n_neighbours`` follower neighbour slots."""
 
@@ -194,10 +262,14 @@ class OuterNmpc:
         self.h_max = config.h_max if h_max is None else h_max
         self._warm: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._terminal_multiplier: dict[int, float] = {}
-        #: How the last solve of each variant ended: BY_GAUSS_NEWTON, BY_IPOPT, or why it failed.
+        self._variant_qps: dict[int, _VariantQp] = {}
+        #: How the last solve of each variant ended: BY_GAUSS_NEWTON (converged), BY_BUDGET
+        #: (Gauss-Newton's iterate when its iterations were spent), BY_IPOPT, or why it failed.
         self.last_status: dict[int, str] = {}
-        #: Iterations of the last solve (Gauss-Newton steps, plus ipopt's if it took over).
+        #: Iterations of the last solve (Gauss-Newton steps, or ipopt's), and of the last
+        #: solve_all (every variant of a trigger).
         self.last_iterations = 0
+        self.last_trigger_iterations = 0
         self._build(np.asarray(offset, dtype=float),
                     [np.asarray(o, dtype=float) for o in neighbour_offsets])
 
@@ -281,13 +353,14 @@ class OuterNmpc:
         self._lbg = np.concatenate([np.zeros(self._ng - 1), [-np.inf]])
         self._ubg = np.concatenate([np.zeros(self._ng - 1), [c.sigma1]])
 
-        nlp = {"x": z, "p": p, "f": cost, "g": g}
-        self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, _IPOPT_COLD)
-        self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, _IPOPT_WARM)
         self._gn = None
         if c.solver == "gauss-newton":
             self._gn = self._build_gauss_newton(z, p, r, cost, g, slack,
                                                 (eta0, nu_prev, mask, nu_first, use_first))
+        else:
+            nlp = {"x": z, "p": p, "f": cost, "g": g}
+            self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, _IPOPT_COLD)
+            self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, _IPOPT_WARM)
 
     def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> _GaussNewton:
         """The functions of the condensed Gauss-Newton step (see :meth:`_solve_gauss_newton`).
@@ -338,13 +411,8 @@ class OuterNmpc:
         eta_only = ca.Function("outer_rollout_eta", [u, p], [etas])
         # nu(0..N-1) = nu(-1) + L (m u): L sums the moves up to each stage.
         self._cumulate = np.kron(np.tril(np.ones((n, n))), np.eye(dof))
-        self._condensed: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._nu_max = np.tile(np.asarray(self.config.nu_max, dtype=float), n)
         self._dnu_max = np.tile(np.asarray(self.config.dnu_max, dtype=float), n)
-        self._sense = np.zeros(2 * n * dof + 2, dtype=np.int32)  # all inequalities
-        #: The QP without the nu box: the terminal row, and the simple bounds with its bound.
-        self._relaxed_rows = np.array([n * dof])
-        self._relaxed_bounds = np.r_[np.arange(n * dof + 1), 2 * n * dof + 1]
         return _GaussNewton(sensitivity, eta_only, data, check)
 
     # --- parameters and guesses --------------------------------------------------------------
@@ -399,10 +467,11 @@ class OuterNmpc:
     # --- solving -----------------------------------------------------------------------------
 
     def forget(self) -> None:
-        """Drops what the solver keeps between triggers (the ipopt multipliers of its warm
-        starts): a vehicle that starts again starts as a new one."""
+        """Drops what the solver keeps between triggers (the terminal multipliers, the QPs'
+        active sets, ipopt's multipliers): a vehicle that starts again starts as a new one."""
         self._warm.clear()
         self._terminal_multiplier.clear()
+        self._variant_qps.clear()
 
     def solve_all(self, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
                   neighbours: list[np.ndarray | None], x0: np.ndarray,
@@ -411,33 +480,42 @@ class OuterNmpc:
         H_max, H_max - 1, ... until ``accept(costs)`` says the variants so far decide rule (20)
         (without ``accept``, all of them; a failed H = 1 ends the search).
 
+        Gauss-Newton spends at most ``controller.outer_budget`` iterations on the whole trigger
+        (each variant at most ``outer_iterations``, and at least one): a variant that finds the
+        budget spent takes one iteration from its feasible start (see :meth:`solve`).
+
         ``ref``: eta_0(s), s = 0..N, shape (N+1, 5); ``neighbours``: per slot the neighbour's
         eta_j(s), s = 0..N, or None when no fresh prediction is at hand (its term is dropped);
         ``nu_now``: see :meth:`solve`.
         """
-        out = {1: self.solve(1, eta0, nu0, ref, neighbours, x0, nu_now)}
-        if not out[1].ok:
-            return out
-        for h in range(self.h_max, 1, -1):
-            out[h] = self.solve(h, eta0, nu0, ref, neighbours, x0, nu_now)
-            if accept is not None and accept({k: v.cost for k, v in out.items()}):
+        left = self.config.outer_budget
+        out: dict[int, OuterSolution] = {}
+        self.last_trigger_iterations = 0
+        for h in (1, *range(self.h_max, 1, -1)):
+            out[h] = self.solve(h, eta0, nu0, ref, neighbours, x0, nu_now,
+                                iterations=max(1, min(self.config.outer_iterations, left)))
+            left -= self.last_iterations
+            self.last_trigger_iterations += self.last_iterations
+            if not out[1].ok:
+                break
+            if h > 1 and accept is not None and accept({k: v.cost for k, v in out.items()}):
                 break
         return out
 
     def solve(self, interval: int, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
               neighbours: list[np.ndarray | None], x0: np.ndarray,
-              nu_now: np.ndarray | None = None) -> OuterSolution:
+              nu_now: np.ndarray | None = None, iterations: int | None = None) -> OuterSolution:
         """Solves the variant ``interval`` = H from the primal start ``x0``.
 
         ``nu_now``: the velocity over the first step, when eta(1) is to be predicted with it
-        (``controller.first_move = "applied"``) instead of with the free nu(0)."""
+        (``controller.first_move = "applied"``) instead of with the free nu(0).
+        ``iterations``: Gauss-Newton's iteration limit (default ``outer_iterations``); ipopt
+        has its own (``_IPOPT_COLD``)."""
         p = self.parameters(interval, eta0, nu0, ref, neighbours, nu_now)
         self.last_iterations = 0
         if self._gn is not None:
-            sol, x_last = self._solve_gauss_newton(interval, p, x0, eta0)
-            if sol is not None:
-                return sol
-            x0 = x_last  # ipopt starts where Gauss-Newton stopped
+            return self._solve_gauss_newton(interval, p, x0, eta0, iterations
+                                            or self.config.outer_iterations)
         return self._solve_ipopt(interval, p, x0, eta0)
 
     def _shooting_point(self, u: np.ndarray, slack: float, eta: np.ndarray,
@@ -453,11 +531,13 @@ class OuterNmpc:
         return z
 
     def _solve_gauss_newton(self, interval: int, p: np.ndarray, x0: np.ndarray,
-                            eta0: np.ndarray) -> tuple[OuterSolution | None, np.ndarray]:
-        """Condensed Gauss-Newton SQP from x0's moves: (the solution, or None if it has not
-        converged after GN_MAX_ITERATIONS and ipopt takes over; the last iterate).
+                            eta0: np.ndarray, iterations: int) -> OuterSolution:
+        """Condensed Gauss-Newton SQP from a feasible start near x0's velocity plan, for at most
+        ``iterations`` steps.
 
-        Each step solves, with daqp, the QP in (du, dslack) of the problem linearised at u:
+        Each step solves, with daqp, the QP in (du, dslack) of the problem linearised at u, on
+        the variant's free moves only (a held move u_s, m_s = 0, is 0 throughout, and the nu box
+        of a held stage repeats the stage before it: both are left out of the QP):
 
             min 0.5 du' (diag(h_u) + G' diag(h_eta) G) du + (g_u + G' g_eta)' du
                 + g_slack dslack
@@ -465,61 +545,64 @@ class OuterNmpc:
                  terminal set linearised: T + a_u' du - dslack <= sigma_1 + slack
 
         (h, g: the diagonal Gauss-Newton Hessian and the gradient in the multiple-shooting
-        variables; G = d eta / d u; a: the terminal set's gradient), then backtracks on the exact
-        L1 merit function cost + mu max(0, terminal-set violation).
+        variables; G = d eta / d u; a: the terminal set's gradient), warm-started from the
+        active set of the variant's previous QP, then backtracks on the exact L1 merit function
+        cost + mu max(0, terminal-set violation). Every iterate meets the boxes (they are linear
+        in u and the start meets them), so the last one is a plan the vehicle may fly: where the
+        steps have not fallen below GN_STEP_TOL when ``iterations`` are spent, it is used with
+        its slack raised to cover the terminal set (status BY_BUDGET).
         """
         gn, n, dof = self._gn, self.n, model.DOF
         nv = n * dof
         mask = self.move_mask(interval)
         nu_prev = p[dof:2 * dof]
-        lm, hess, rows = self._condensed_buffers(interval, mask)
-        nu_max, dnu_max = self._nu_max, self._dnu_max
-        u = np.clip(x0[self._idx_u].ravel(), -dnu_max, dnu_max)
+        qp_data = self._variant_qp(interval, mask)
+        free, hess, rows = qp_data.free, qp_data.hess, qp_data.rows
+        nf = free.size
+        nu_max, dnu_max = self._nu_max[free], self._dnu_max[free]
+        u = self._feasible_moves(x0[self._idx_nu], nu_prev, mask)
         point = self._point(u, 0.0, p, nu_prev, mask)
-        slack = point.violation                          # start inside Omega + slack
-        if slack > 0:
-            point = self._point(u, slack, p, nu_prev, mask)
+        if point.violation > 0:                          # start inside Omega + slack
+            point = self._point(u, point.violation, p, nu_prev, mask)
+        slack = point.slack
         lam = self._terminal_multiplier.get(interval, 0.0)
         rho = self.config.terminal_slack_weight
-        diagonal = np.arange(nv)
-        q = np.empty(nv + 1)
-        upper = np.empty(2 * nv + 2)
-        lower = np.empty(2 * nv + 2)
+        diagonal = np.arange(nf)
+        q = np.empty(nf + 1)
+        upper = np.empty(2 * nf + 2)
+        lower = np.empty(2 * nf + 2)
         step, used = np.inf, 0
-        while used < GN_MAX_ITERATIONS and step > GN_STEP_TOL:
-            big_g = gn.sensitivity(u, p)[0].reshape((nv, nv), order="F")
+        while used < iterations and step > GN_STEP_TOL:
+            big_g = gn.sensitivity(u, p)[0].reshape((nv, nv), order="F")[:, free]
             z = point.z
             h_u, h_eta, g_u, g_eta, g_s, a_u, a_eta, a_s, t_val = gn.data(z, p, lam)
             hess[:-1, :-1] = big_g.T @ (h_eta[:, None] * big_g)
-            hess[diagonal, diagonal] += h_u + GN_REGULARISATION
-            q[:-1] = g_u + big_g.T @ g_eta
+            hess[diagonal, diagonal] += h_u[free] + GN_REGULARISATION
+            q[:-1] = g_u[free] + big_g.T @ g_eta
             q[-1] = g_s[0]
-            rows[-1, :-1] = a_u + big_g.T @ a_eta
+            rows[-1, :-1] = a_u[free] + big_g.T @ a_eta
             rows[-1, -1] = a_s[0]
-            nu_now = z[self._idx_nu].ravel()
-            upper[:nv], lower[:nv] = dnu_max - u, -dnu_max - u
-            upper[nv], lower[nv] = np.inf, -slack
-            upper[nv + 1:-1], lower[nv + 1:-1] = nu_max - nu_now, -nu_max - nu_now
+            nu_now = z[self._idx_nu].ravel()[free]
+            u_free = u[free]
+            upper[:nf], lower[:nf] = dnu_max - u_free, -dnu_max - u_free
+            upper[nf], lower[nf] = np.inf, -slack
+            upper[nf + 1:-1], lower[nf + 1:-1] = nu_max - nu_now, -nu_max - nu_now
             upper[-1], lower[-1] = self._ubg[-1] - t_val[0], -np.inf
-            # First without the nu box (rarely active): if the relaxed step stays inside it, it
-            # is the step of the whole QP (convex); else the QP is solved again with it.
-            keep = self._relaxed_rows
-            dx, solved, multipliers = qp.solve(hess, q, rows[keep], upper[self._relaxed_bounds],
-                                               lower[self._relaxed_bounds],
-                                               self._sense[self._relaxed_bounds])
-            nu_step = nu_now + lm @ dx[:-1] if solved else None
-            if nu_step is None or np.any(np.abs(nu_step) > nu_max + NU_BOX_SLACK):
-                dx, solved, multipliers = qp.solve(hess, q, rows, upper, lower, self._sense)
+            dx, solved = qp_data.solve(q, upper, lower, nu_now, nu_max)
             used += 1
             if not solved or not np.isfinite(dx).all():
-                break
-            lam = max(0.0, float(multipliers[-1]))
-            du, ds = dx[:-1], dx[-1]
+                self.last_iterations = used
+                self.last_status[interval] = "gauss-newton: QP failed"
+                return _failed(interval)
+            lam = max(0.0, float(qp_data.multipliers[-1]))
+            du = np.zeros(nv)
+            du[free] = dx[:-1]
+            ds = dx[-1]
             mu = max(rho, 2.0 * lam)
             here = point.merit(mu)
             alpha = 1.0
             while True:
-                trial = self._point(np.clip(u + alpha * du, -dnu_max, dnu_max),
+                trial = self._point(np.clip(u + alpha * du, -self._dnu_max, self._dnu_max),
                                     max(0.0, slack + alpha * ds), p, nu_prev, mask)
                 if alpha <= GN_MIN_STEP or trial.merit(mu) <= here:
                     break
@@ -527,29 +610,50 @@ class OuterNmpc:
             point, u, slack = trial, trial.u, trial.slack
             step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
         self.last_iterations = used
+        status = BY_GAUSS_NEWTON
+        if step > GN_STEP_TOL:
+            status = BY_BUDGET
+            if point.violation > 0:
+                point = self._point(u, slack + point.violation, p, nu_prev, mask)
         z, cost = point.z, point.cost
-        if step > GN_STEP_TOL or not np.isfinite(z).all():
-            return None, z if np.isfinite(z).all() else x0
         violation = max(point.violation, float(np.max(self._lbz - z)),
                         float(np.max(z - self._ubz)))
-        if violation > FEASIBILITY_TOL or not np.isfinite(cost):
-            return None, z
+        if violation > FEASIBILITY_TOL or not np.isfinite(cost) or not np.isfinite(z).all():
+            self.last_status[interval] = f"gauss-newton: infeasible by {violation:.3g}"
+            return _failed(interval)
         self._terminal_multiplier[interval] = lam
-        self.last_status[interval] = BY_GAUSS_NEWTON
-        return self._solution(interval, z, cost, eta0), z
+        self.last_status[interval] = status
+        return self._solution(interval, z, cost, eta0)
 
-    def _condensed_buffers(self, interval: int, mask: np.ndarray):
-        """Per variant: L m (nu = nu(-1) + L m u), and the condensed Hessian and constraint
-        rows (the nu box is L m; the last row, the terminal set, is filled per step)."""
-        cached = self._condensed.get(interval)
+    def _feasible_moves(self, nu_target: np.ndarray, nu_prev: np.ndarray,
+                        mask: np.ndarray) -> np.ndarray:
+        """Moves u (flat, N*5) that follow the velocities nu_target(0..N-1) as closely as the
+        dnu box allows, held where the variant holds them (m_s = 0), and keep nu in its box: a
+        start that meets every bound of eq. 19 (nu(-1) is inside the box). The target is
+        clipped into the nu box first; following it then never leaves the box."""
+        dof = model.DOF
+        dnu_max, nu_max = self._dnu_max[:dof], self._nu_max[:dof]
+        stages = np.flatnonzero(mask)
+        target = np.clip(nu_target[stages], -nu_max, nu_max)
+        start = np.clip(nu_prev, -nu_max, nu_max)
+        u = np.zeros((self.n, dof))
+        moves = np.diff(target, axis=0, prepend=start[None, :])
+        if np.all(np.abs(moves) <= dnu_max):        # the plan itself (the usual case)
+            u[stages] = moves
+            return u.ravel()
+        nu = start
+        for s, goal in zip(stages, target, strict=True):
+            u[s] = np.minimum(np.maximum(goal - nu, -dnu_max), dnu_max)
+            nu = nu + u[s]
+        return u.ravel()
+
+    def _variant_qp(self, interval: int, mask: np.ndarray) -> _VariantQp:
+        """The variant's QP structure (made once per variant, kept with its warm start)."""
+        cached = self._variant_qps.get(interval)
         if cached is None:
-            nv = self.n * model.DOF
-            lm = self._cumulate * np.repeat(mask, model.DOF)[None, :]
-            hess = np.zeros((nv + 1, nv + 1))
-            hess[-1, -1] = GN_SLACK_CURVATURE
-            rows = np.zeros((nv + 1, nv + 1))
-            rows[:-1, :-1] = lm
-            cached = self._condensed[interval] = (lm, hess, rows)
+            free = np.flatnonzero(np.repeat(mask, model.DOF))
+            cached = self._variant_qps[interval] = _VariantQp(
+                free, self._cumulate[np.ix_(free, free)])
         return cached
 
     def _point(self, u, slack: float, p, nu_prev, mask) -> _ShootingPoint:
