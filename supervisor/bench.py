@@ -1,12 +1,15 @@
 """``python -m supervisor bench``: how fast a scenario runs, in-process and through the processes.
 
-Runs ``supervisor up`` three times in this session, back to back and with the recording on
-(the machine's speed drifts, so only numbers from one session compare): ``--in-process``, the
-processes over Zenoh, and ``--in-process --solver ipopt`` (the exact reference of the outer
-NMPC). It prints one table (wall time, x real time, the processes/in-process ratio, CPU seconds
-per role, outer solve per trigger and inner solve per step, median and p95, broadcasts and max
-error, whether the first two gave the same trajectory, and the default solver against ipopt)
-and writes ``bench.json`` in ``--out``. It is a benchmark command, never a timed test.
+For each scenario (default smoke, the transient of an approach, and sim2, mostly steady
+state), runs ``supervisor up`` three times in this session, back to back and with the
+recording on (the machine's speed drifts, so only numbers from one session compare):
+``--in-process``, the processes over Zenoh, and ``--in-process --solver ipopt`` (the exact
+reference of the outer NMPC). It prints one table per scenario (wall time, x real time, the
+processes/in-process ratio, CPU seconds per role, outer solve per trigger (median, p95, p99,
+max) and inner solve per step (median, p95), broadcasts, budget hits and max error, whether
+the first two gave the same trajectory, and the default solver against ipopt) and writes
+``bench.json`` (scenario -> mode -> summary) in ``--out``. It is a benchmark command, never a
+timed test.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ def table(results: dict[str, dict]) -> str:
         outer, inner = solve["outer_per_trigger"] or {}, solve["inner_per_step"] or {}
         followers = s["followers"].values()
         broadcasts = [f["broadcasts"] for f in followers]
+        hits = sum(f.get("outer_budget_hits", 0) for f in followers)
         errors = [f["max_error_after_30s_m"] for f in followers
                   if f["max_error_after_30s_m"] is not None]
         roles = ", ".join(f"{k} {v:.1f}" for k, v in _roles(s["cpu_s"]).items())
@@ -69,10 +73,11 @@ def table(results: dict[str, dict]) -> str:
         rows.append(
             f"{mode:16}  wall {r['wall_s']:7.1f} s  x{sim_s / r['wall_s']:6.1f} real time  "
             f"outer/trigger median {outer.get('median', float('nan')):.2f} ms "
-            f"p95 {outer.get('p95', float('nan')):.2f}  inner/step median "
+            f"p95 {outer.get('p95', float('nan')):.2f} p99 {outer.get('p99', float('nan')):.2f} "
+            f"max {outer.get('max', float('nan')):.2f}  inner/step median "
             f"{inner.get('median', float('nan')):.3f} ms p95 {inner.get('p95', float('nan')):.3f}"
-            f"\n{'':16}  broadcasts {min(broadcasts)}-{max(broadcasts)}  max error after 30 s "
-            f"{error}  CPU s: {roles}")
+            f"\n{'':16}  broadcasts {min(broadcasts)}-{max(broadcasts)}  outer budget hits "
+            f"{hits}  max error after 30 s {error}  CPU s: {roles}")
     a, b = results["processes"], results["in-process"]
     same = a["summary"]["trajectory_sha256"] == b["summary"]["trajectory_sha256"]
     rows.append(f"processes / in-process wall: {a['wall_s'] / b['wall_s']:.2f}; "
@@ -91,26 +96,34 @@ def _outer_median(run: dict) -> float:
 def main(argv=None) -> None:
     p = node.Parser(prog="python -m supervisor bench", description=__doc__,
                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="sim2", help="shipped name or TOML path (default sim2)")
-    p.add_argument("--duration", type=float, help="cut the scenario short (s)")
-    p.add_argument("--out", type=Path, help="folder for both runs and bench.json "
+    p.add_argument("--scenario", default="smoke,sim2",
+                   help="shipped names or TOML paths, comma-separated (default smoke,sim2)")
+    p.add_argument("--duration", type=float, help="cut every scenario short (s)")
+    p.add_argument("--out", type=Path, help="folder for every run and bench.json "
                    "(default runs/bench-<time>)")
     args = p.parse_args(argv)
     if args.duration is not None and args.duration <= 0:
         p.error(f"--duration must be positive, got {args.duration}")
+    names = [n.strip() for n in args.scenario.split(",")]
+    if not all(names) or len(set(names)) != len(names):
+        p.error(f"--scenario {args.scenario!r}: a comma-separated list of distinct names")
     out = args.out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
     if out.exists() and any(out.iterdir()):
         p.exit(2, f"{p.prog}: error: --out {out}: folder exists and is not empty "
                   f"(choose another; nothing was overwritten)\n")
     out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for mode in MODES:
-        print(f"bench: {args.scenario} {mode} ...", file=sys.stderr, flush=True)
-        try:
-            results[mode] = run_mode(mode, args.scenario, out, args.duration)
-        except RuntimeError as err:
-            p.exit(1, f"{p.prog}: error: {err}\n")
-    results["ratio"] = results["processes"]["wall_s"] / results["in-process"]["wall_s"]
+    results: dict[str, dict] = {}
+    for name in names:
+        runs = results[name] = {}
+        for mode in MODES:
+            print(f"bench: {name} {mode} ...", file=sys.stderr, flush=True)
+            try:
+                runs[mode] = run_mode(mode, name, out / Path(name).stem, args.duration)
+            except RuntimeError as err:
+                p.exit(1, f"{p.prog}: error: {err}\n")
+        runs["ratio"] = runs["processes"]["wall_s"] / runs["in-process"]["wall_s"]
     (out / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(table(results))
+    for name, runs in results.items():
+        print(f"== {name}")
+        print(table(runs))
     print(f"written: {out / 'bench.json'}")

@@ -4,6 +4,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 
 def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
     out = tmp_path / "bench"
@@ -12,13 +17,16 @@ def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
                           text=True, stdin=subprocess.DEVNULL, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "same trajectory: True" in done.stdout and "default solver / ipopt" in done.stdout
-    bench = json.loads((out / "bench.json").read_text())
+    for word in ("== smoke", " p99 ", " max ", "outer budget hits"):
+        assert word in done.stdout, word
+    bench = json.loads((out / "bench.json").read_text())["smoke"]
     ip, procs = bench["in-process"]["summary"], bench["processes"]["summary"]
     assert ip["trajectory_sha256"] == procs["trajectory_sha256"]
     for s in (ip, procs):
         assert s["solve_ms"]["inner_per_step"]["n"] == s["steps"] * len(s["followers"])
-        assert s["solve_ms"]["outer_per_trigger"]["n"] == sum(
-            f["broadcasts"] for f in s["followers"].values())
+        outer = s["solve_ms"]["outer_per_trigger"]
+        assert outer["n"] == sum(f["broadcasts"] for f in s["followers"].values())
+        assert outer["median"] <= outer["p95"] <= outer["p99"] <= outer["max"]
     # Every process reported its CPU time in its last health message.
     assert set(procs["cpu_s"]) == {"ocean", "leader", "channel", "supervisor",
                                    *(f"vehicle-{i}" for i in procs["followers"])}
