@@ -18,6 +18,9 @@ from rerun.chunk import RrdReader
 
 from tests.conftest import pid_alive, wait_step
 
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 RUN_TIMEOUT_S = 240
 #: Fields that must be equal between a multi-process run and the in-process reference.
 SAME = ("schema", "scenario", "seed", "steps", "dt_s", "followers", "channel",
@@ -76,9 +79,10 @@ def test_recording_holds_entities_timelines_and_blueprint(smoke_runs):
 
 def test_sigint_leaves_a_readable_recording_and_no_child(tmp_path, supervisors):
     out = tmp_path / "interrupted"
-    p = supervisors.start(out, "--scenario", "smoke")
+    # On the wall clock (--realtime), so that the run cannot be over before the interrupt on a
+    # fast machine: 300 steps take 15 s at --speed 4 on any machine, step 40 comes after 2 s.
+    p = supervisors.start(out, "--scenario", "smoke", "--realtime", "--speed", "4")
     children = supervisors.children(out)
-    # 40 steps in: the other 260 take seconds even on a machine far faster than this one
     wait_step(out, 40)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)

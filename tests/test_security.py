@@ -23,6 +23,9 @@ from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME
 from uuvsim import access, bus, codec, scenario, topics
 
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 #: How long an outsider tries to connect before giving up (ms).
 OUTSIDER_TIMEOUT_MS = 1500
 
@@ -85,11 +88,13 @@ def _state(step: int) -> bytes:
 
 
 def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors):
-    """The forged-state attack of issue 10, and insiders with bad clocks."""
+    """The forged-state attack of issue 10, and insiders with bad clocks. The run is held at
+    its first step (--paused) while they attack, and resumed after: on a fast machine the whole
+    run would otherwise be over before the last forgery is put."""
     clean = inprocess.run(scenario.load("smoke"))
     out = tmp_path / "attacked"
-    p = supervisors.start(out, "--scenario", "smoke", "--no-record")
-    now = wait_step(out, 20)
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused")
+    now = wait_step(out, topics.PAUSE_STEP)
     info = json.loads((out / "processes.json").read_text())
     creds, run = Path(info["credentials"]), info["run"]
     keys = topics.Keys(run)
@@ -125,6 +130,9 @@ def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors
     for login in (None, ("vehicle-2", "guess")):
         with pytest.raises(zenoh.ZError, match="Unable to connect"):
             _outsider(info["endpoint"], login)
+    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
+                             capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0, resumed.stderr
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
