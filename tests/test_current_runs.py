@@ -9,10 +9,14 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 from rerun.chunk import RrdReader
 
 from supervisor.recording import CURRENT_ARROW_S
 from tests.test_integration import RUN_TIMEOUT_S, SAME
+
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
 
 KILLED_AT_S = 30.0
 

@@ -12,6 +12,9 @@ from PIL import Image
 from supervisor import report
 from tests.test_integration import RUN_TIMEOUT_S
 
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 
 def _supervisor(*args):
     return subprocess.run([sys.executable, "-m", "supervisor", *args], capture_output=True,

@@ -15,6 +15,9 @@ import pytest
 from supervisor.summary import SETTLE_S
 from tests.test_integration import RUN_TIMEOUT_S
 
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 
 def _up(out, *args):
     done = subprocess.run([sys.executable, "-m", "supervisor", "up", "--out", str(out),

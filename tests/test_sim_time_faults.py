@@ -11,10 +11,15 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import pytest
+
 from supervisor import inprocess, summary
 from tests.test_faults import _cli, _finish, _run_id, _summary, _wait_step
 from tests.test_integration import RUN_TIMEOUT_S
 from uuvsim import scenario, topics
+
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
 
 
 def _long_smoke(tmp_path, name: str = "smoke-long", faults: str = "") -> str:

@@ -17,6 +17,9 @@ from supervisor import sweep
 from tests.test_integration import RUN_TIMEOUT_S
 from uuvsim import threads
 
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
+
 #: Long enough for errors after 30 s to exist (summary.SETTLE_S), short enough for the suite.
 DURATION = "32"
 GRID = ["--scenario", "smoke", "--set", "controller.hbar=1.5,3", "--seeds", "0-1",

@@ -5,7 +5,12 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from uuvsim import threads
+
+#: Whole-fleet runs: the slow tier (README "Tests").
+pytestmark = pytest.mark.slow
 
 
 def test_importing_uuvsim_pins_every_library_to_one_thread():
