@@ -158,30 +158,29 @@ class _Buffered:
 class _GaussNewton:
     """Condensed Gauss-Newton data of the outer problem, on the moves u and the slack.
 
-    ``eta_only(u, p)`` gives eta(1..N) through f1 and ``sensitivity(u, p)`` G = d eta / d u;
-    ``data(z, p, lam)`` the diagonal Gauss-Newton Hessian, the gradient, the terminal-set row
-    and its value of the multiple-shooting problem at z; ``check(z, p)`` its cost and
-    constraint values. The condensed QP follows by the chain rule (see OuterNmpc).
+    ``sensitivity(u, p)`` gives G = d eta / d u of eta(1..N) through f1; ``point(u, slack, p)``
+    the multiple-shooting z of the moves (its gaps closed by the rollout), its cost and the
+    terminal-set row's value; ``data(z, p, lam)`` the diagonal Gauss-Newton Hessian, the
+    gradient, the terminal-set row and its value of the multiple-shooting problem at z. The
+    condensed QP follows by the chain rule (see OuterNmpc).
     """
 
-    def __init__(self, sensitivity: ca.Function, eta_only: ca.Function, data: ca.Function,
-                 check: ca.Function):
+    def __init__(self, sensitivity: ca.Function, point: ca.Function, data: ca.Function):
         self.sensitivity = _Buffered(sensitivity)
-        self.eta_only = _Buffered(eta_only)
+        self.point = _Buffered(point)
         self.data = _Buffered(data)
-        self.check = _Buffered(check)
 
 
 @dataclass(frozen=True)
 class _ShootingPoint:
-    """A Gauss-Newton iterate: its moves, slack, shooting point z, cost, constraint values g
-    and terminal-set violation (what the exact L1 merit function cost + mu * violation needs)."""
+    """A Gauss-Newton iterate: its moves, slack, shooting point z, cost and terminal-set
+    violation (what the exact L1 merit function cost + mu * violation needs; the other rows of
+    g, the gaps, are closed by the rollout)."""
 
     u: np.ndarray
     slack: float
     z: np.ndarray
     cost: float
-    g: np.ndarray
     violation: float
 
     def merit(self, mu: float) -> float:
@@ -408,12 +407,29 @@ class OuterNmpc:
         etas = ca.vertcat(*etas)
         sensitivity = ca.Function("outer_sensitivity", [u, p],
                                   [ca.densify(ca.jacobian(etas, u))])
-        eta_only = ca.Function("outer_rollout_eta", [u, p], [etas])
+        # The line search's point: z of (u, slack) with its gaps closed by the rollout, its
+        # cost and terminal-set value, in one call. nu(0..N-1) is summed as numpy's cumsum sums
+        # (the moves first, then nu(-1)), so that z is the one _shooting_point made before.
+        slack_sym = ca.SX.sym("slack")
+        parts = [None] * self._nz
+        acc = 0
+        for s in range(n):
+            acc = acc + mask[s] * u[s * dof:(s + 1) * dof]
+            for d in range(dof):
+                parts[self._idx_u[s, d]] = u[s * dof + d]
+                parts[self._idx_nu[s, d]] = nu_prev[d] + acc[d]
+                parts[self._idx_eta[s, d]] = etas[s * dof + d]
+        for k in self._idx_slack:
+            parts[k] = slack_sym
+        z_of_u = ca.vertcat(*parts)
+        point_cost, point_g = check(z_of_u, p)
+        point = ca.Function("outer_point", [u, slack_sym, p],
+                            [point_cost, point_g[-1], z_of_u])
         # nu(0..N-1) = nu(-1) + L (m u): L sums the moves up to each stage.
         self._cumulate = np.kron(np.tril(np.ones((n, n))), np.eye(dof))
         self._nu_max = np.tile(np.asarray(self.config.nu_max, dtype=float), n)
         self._dnu_max = np.tile(np.asarray(self.config.dnu_max, dtype=float), n)
-        return _GaussNewton(sensitivity, eta_only, data, check)
+        return _GaussNewton(sensitivity, point, data)
 
     # --- parameters and guesses --------------------------------------------------------------
 
@@ -514,21 +530,10 @@ class OuterNmpc:
         p = self.parameters(interval, eta0, nu0, ref, neighbours, nu_now)
         self.last_iterations = 0
         if self._gn is not None:
-            return self._solve_gauss_newton(interval, p, x0, eta0, iterations
-                                            or self.config.outer_iterations)
+            if iterations is None:
+                iterations = self.config.outer_iterations
+            return self._solve_gauss_newton(interval, p, x0, eta0, iterations)
         return self._solve_ipopt(interval, p, x0, eta0)
-
-    def _shooting_point(self, u: np.ndarray, slack: float, eta: np.ndarray,
-                        nu_prev: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The multiple-shooting z of the moves u (its gaps closed by the rollout eta)."""
-        n, dof = self.n, model.DOF
-        z = np.empty(self._nz)
-        moves = u.reshape(n, dof)
-        z[self._idx_u] = moves
-        z[self._idx_nu] = nu_prev + np.cumsum(moves * mask[:, None], axis=0)
-        z[self._idx_eta] = eta.reshape(n, dof)
-        z[self._idx_slack] = slack
-        return z
 
     def _solve_gauss_newton(self, interval: int, p: np.ndarray, x0: np.ndarray,
                             eta0: np.ndarray, iterations: int) -> OuterSolution:
@@ -561,9 +566,9 @@ class OuterNmpc:
         nf = free.size
         nu_max, dnu_max = self._nu_max[free], self._dnu_max[free]
         u = self._feasible_moves(x0[self._idx_nu], nu_prev, mask)
-        point = self._point(u, 0.0, p, nu_prev, mask)
+        point = self._point(u, 0.0, p)
         if point.violation > 0:                          # start inside Omega + slack
-            point = self._point(u, point.violation, p, nu_prev, mask)
+            point = self._point(u, point.violation, p)
         slack = point.slack
         lam = self._terminal_multiplier.get(interval, 0.0)
         rho = self.config.terminal_slack_weight
@@ -603,7 +608,7 @@ class OuterNmpc:
             alpha = 1.0
             while True:
                 trial = self._point(np.clip(u + alpha * du, -self._dnu_max, self._dnu_max),
-                                    max(0.0, slack + alpha * ds), p, nu_prev, mask)
+                                    max(0.0, slack + alpha * ds), p)
                 if alpha <= GN_MIN_STEP or trial.merit(mu) <= here:
                     break
                 alpha *= 0.5
@@ -614,7 +619,7 @@ class OuterNmpc:
         if step > GN_STEP_TOL:
             status = BY_BUDGET
             if point.violation > 0:
-                point = self._point(u, slack + point.violation, p, nu_prev, mask)
+                point = self._point(u, slack + point.violation, p)
         z, cost = point.z, point.cost
         violation = max(point.violation, float(np.max(self._lbz - z)),
                         float(np.max(z - self._ubz)))
@@ -641,10 +646,13 @@ class OuterNmpc:
         if np.all(np.abs(moves) <= dnu_max):        # the plan itself (the usual case)
             u[stages] = moves
             return u.ravel()
-        nu = start
-        for s, goal in zip(stages, target, strict=True):
-            u[s] = np.minimum(np.maximum(goal - nu, -dnu_max), dnu_max)
-            nu = nu + u[s]
+        # Rate-limited, stage by stage (on floats: 5 numbers a stage, numpy's overhead would be
+        # most of the work).
+        nu, limit = start.tolist(), dnu_max.tolist()
+        for s, goal in zip(stages.tolist(), target.tolist(), strict=True):
+            move = [min(max(g - v, -d), d) for g, v, d in zip(goal, nu, limit, strict=True)]
+            u[s] = move
+            nu = [v + m for v, m in zip(nu, move, strict=True)]
         return u.ravel()
 
     def _variant_qp(self, interval: int, mask: np.ndarray) -> _VariantQp:
@@ -656,13 +664,12 @@ class OuterNmpc:
                 free, self._cumulate[np.ix_(free, free)])
         return cached
 
-    def _point(self, u, slack: float, p, nu_prev, mask) -> _ShootingPoint:
-        """The moves u and the slack as a multiple-shooting point, with its cost and g."""
-        eta = self._gn.eta_only(u, p)[0]
-        z = self._shooting_point(u, slack, eta, nu_prev, mask)
-        cost, g = self._gn.check(z, p)
-        return _ShootingPoint(u, slack, z, float(cost[0]), g.copy(),
-                              max(0.0, g[-1] - self._ubg[-1]))
+    def _point(self, u, slack: float, p) -> _ShootingPoint:
+        """The moves u and the slack as a multiple-shooting point, with its cost and the
+        terminal set's violation."""
+        cost, terminal, z = self._gn.point(u, slack, p)
+        return _ShootingPoint(u, slack, z.copy(), float(cost[0]),
+                              max(0.0, float(terminal[0]) - self._ubg[-1]))
 
     def _solve_ipopt(self, interval: int, p: np.ndarray, x0: np.ndarray,
                      eta0: np.ndarray) -> OuterSolution:
