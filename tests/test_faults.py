@@ -86,7 +86,12 @@ def _longer_smoke(tmp_path, duration_s: float) -> str:
 
 def test_kill_9_and_restart(tmp_path, supervisors):
     out = tmp_path / "kill"
-    path = _longer_smoke(tmp_path, 100.0)
+    # 150 s: the restart at 50 s leaves 100 s to rejoin. Where the kill lands (and so how far
+    # vehicle 2 drifts dead) depends on the machine's speed, and from 40 m off the rejoin takes
+    # 40-55 s: with 100 s in all, whether it had closed by the end was a matter of luck
+    # (in-process, killed at 8, 10, 14 s: final error 0.03, 1.58, 0.007 m; settled 92-104 s
+    # with 150 s).
+    path = _longer_smoke(tmp_path, 150.0)
     long = scenario.load(path)
     # Paused at the start, so that the restart is scheduled before anything moves: where it
     # lands does not depend on the machine's speed.
