@@ -105,8 +105,9 @@ def main(argv=None) -> None:
     if args.duration is not None and args.duration <= 0:
         p.error(f"--duration must be positive, got {args.duration}")
     names = [n.strip() for n in args.scenario.split(",")]
-    if not all(names) or len(set(names)) != len(names):
-        p.error(f"--scenario {args.scenario!r}: a comma-separated list of distinct names")
+    if not all(names) or len({Path(n).stem for n in names}) != len(names):
+        p.error(f"--scenario {args.scenario!r}: a comma-separated list of distinct names "
+                f"(each run goes to a folder named after its file's stem)")
     out = args.out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
     if out.exists() and any(out.iterdir()):
         p.exit(2, f"{p.prog}: error: --out {out}: folder exists and is not empty "
