@@ -234,7 +234,8 @@ def run(args, scenario: Scenario, log) -> int:
                 nu=np.array([states[i][1] for i in ids]),
                 tau=np.array([p[i].tau for i in ids]),
                 tau_d=np.array([p[i].tau_equivalent for i in ids]),
-                current=currents, silent=silent, late=late))
+                current=currents, silent=silent, late=late,
+                clamped=tuple(i for i in ids if i not in silent and p[i].clamped)))
         node.report_health(b, scenario.steps, final=True)
         log.info("done")
     return 0

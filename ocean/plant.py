@@ -55,6 +55,9 @@ class Plant:
     state: np.ndarray
     tau: np.ndarray          # thrust applied over the last step (N, N m)
     tau_equivalent: np.ndarray  # the total disturbance as the nominal model sees it (N, N m)
+    #: Whether the last step's command asked for more than the thrusters give (it was
+    #: saturated at tau_max).
+    clamped: bool = False
 
 
 class FleetPlant:
@@ -63,6 +66,9 @@ class FleetPlant:
     def __init__(self, scenario: Scenario):
         self.scenario = scenario
         self.dt = scenario.dt_s
+        #: The thrusters' limit (N, N m): what the controller is told it may command
+        #: (ControllerConfig.tau_max), and all any command gets.
+        self.tau_max = np.asarray(scenario.controller.tau_max, dtype=float)
         self.current = current_field(scenario)
         cfg = scenario.plant
         self.plants: dict[int, Plant] = {}
@@ -104,7 +110,11 @@ class FleetPlant:
         tau = command
         if tau is None:
             tau = p.tau if cfg.silent_thrust == "hold" else np.zeros(model.DOF)
-        tau = np.asarray(tau, dtype=float)
+        # Thrusters saturate: a command beyond tau_max (a bug, or a vehicle taken over) gets
+        # tau_max. The controller saturates its own commands, so an honest run is unchanged.
+        asked = np.asarray(tau, dtype=float)
+        tau = np.clip(asked, -self.tau_max, self.tau_max)
+        p.clamped = bool(np.any(tau != asked))
         nu = p.state[model.DOF:]
         force0 = self.disturbance(p, t0, p.state)
         current = None if self.current is None else self.current.in_plant(t0)

@@ -92,9 +92,10 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
         currents = {i: np.array(plant.current_at(i, k * scenario.dt_s))
                     for i in scenario.follower_ids}
         silent = tuple(i for i in scenario.follower_ids if i not in running)
-        errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0, currents,
-                                  silent)
         plant.step(k, commands)
+        clamped = tuple(i for i in sorted(running) if plant.plants[i].clamped)
+        errors = summary.add_step(k, {i: m[0] for i, m in measured.items()}, eta0, currents,
+                                  silent, clamped)
         if on_step is not None:
             for i, p in plant.plants.items():
                 truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy(), currents[i])

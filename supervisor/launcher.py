@@ -131,7 +131,7 @@ class Collector:
                 eta0, _ = self.path.sample(k * self.scenario.dt_s)
                 etas = {i: p.eta[n] for n, i in enumerate(p.ids)}
                 currents = {i: p.current[n] for n, i in enumerate(p.ids)}
-                errors = self.builder.add_step(k, etas, eta0, currents, p.silent)
+                errors = self.builder.add_step(k, etas, eta0, currents, p.silent, p.clamped)
                 self.silent_at[k] = frozenset(p.silent)
                 self.silent_at.pop(k - 2000, None)
                 for i, t in self.pending.pop(k, []):

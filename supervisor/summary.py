@@ -55,6 +55,8 @@ class SummaryBuilder:
         self.broadcasts = {i: 0 for i in self.ids}
         self.fallbacks = {i: 0 for i in self.ids}
         self.budget_hits = {i: 0 for i in self.ids}
+        #: Steps whose command the thrusters saturated (ocean.plant: beyond tau_max).
+        self.clamped_commands = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
         self.deadline_misses = {i: 0 for i in self.ids}
         #: Steps with no command of the follower applied (dead, hung, late, not yet joined).
@@ -81,12 +83,15 @@ class SummaryBuilder:
 
     def add_step(self, k: int, etas: dict[int, np.ndarray], eta0: np.ndarray,
                  currents: dict[int, np.ndarray] | None = None,
-                 silent=()) -> dict[int, float]:
-        """Adds the true poses (and the NED current each vehicle felt, m/s, and the followers
-        whose command was not applied) at step k; returns each follower's formation error (m)."""
+                 silent=(), clamped=()) -> dict[int, float]:
+        """Adds the true poses (and the NED current each vehicle felt, m/s, the followers whose
+        command was not applied and those whose command was saturated) at step k; returns each
+        follower's formation error (m)."""
         errors = {}
         for i in silent:
             self.silent_steps[i] += 1
+        for i in clamped:
+            self.clamped_commands[i] += 1
         for i, v in (currents or {}).items():
             speed = float(np.linalg.norm(v))
             self._current_sum[i] += speed
@@ -153,6 +158,7 @@ class SummaryBuilder:
                 "final_error_m": self._final[i],
                 "solver_fallbacks": self.fallbacks[i],
                 "outer_budget_hits": self.budget_hits[i],
+                "clamped_commands": self.clamped_commands[i],
                 "restarts": self.restarts[i],
                 "deadline_misses": self.deadline_misses[i],
                 "silent_steps": self.silent_steps[i],
@@ -245,6 +251,7 @@ def table(summary: dict) -> str:
                                            for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
     rows.append(("outer budget hits", *[str(f[i].get("outer_budget_hits", 0)) for i in ids]))
+    rows.append(("clamped commands", *[str(f[i].get("clamped_commands", 0)) for i in ids]))
     rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)

@@ -30,7 +30,7 @@ EXAMPLES = [
     codec.PlantTruth(ids=(1, 2), eta=rng.normal(size=(2, 5)), nu=rng.normal(size=(2, 5)),
                      tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
                      current=rng.normal(size=(2, 3)),
-                     silent=(2,), late=()),
+                     silent=(2,), late=(), clamped=(1,)),
     codec.ChannelReport(totals=codec.ChannelTotals(sent=10, delivered=8, collided=1),
                         in_flight=3, delivered=(codec.Delivery(0, 1, 3),),
                         events=(codec.LinkEvent(0, 1, 4, "delivered", 3, 12.5, 61.0),

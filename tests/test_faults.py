@@ -200,7 +200,8 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
              "telemetry": codec.Telemetry(True, 1, False, 0, *[np.zeros(5)] * 3, np.zeros(2),
                                           np.zeros(3)),
              "clock": codec.Clock(t_s=0.0),
-             "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), ()),
+             "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), (),
+                                       ()),
              "channel": codec.ChannelReport(codec.ChannelTotals(), 0, ()),
              "health": codec.Health(0),
              "control": codec.Control("join", 2, 0, "")}[stream.name]

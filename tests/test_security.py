@@ -209,3 +209,35 @@ def test_a_process_without_its_credentials_says_so(tmp_path, processes):
                            "--scenario", "smoke", "--credentials", str(tmp_path / "nope.json")],
                           capture_output=True, text=True, timeout=60, env=env)
     assert done.returncode == 2 and "nope.json: cannot be used" in done.stderr
+
+
+def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
+    """Issue 21, row 1: vehicle 1's own login puts cmd/1 with 1e4 N of surge (finite, 30 times
+    tau_max) for the next steps, ahead of the real ones, while the run is held at its first
+    step. The ocean integrates a command as soon as it is in, so it flies the forged ones; it
+    used to die of an overflow there. The thrusters now saturate at tau_max: the run ends
+    normally and the clamped commands are counted, for vehicle 1 only."""
+    out = tmp_path / "absurd"
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--duration", "20",
+                          "--paused")
+    wait_step(out, topics.PAUSE_STEP)
+    info = json.loads((out / "processes.json").read_text())
+    creds, run = Path(info["credentials"]), info["run"]
+    keys = topics.Keys(run)
+    s = _outsider(info["endpoint"], access.read(creds / "vehicle-1.json"))
+    try:
+        for step in range(topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 4):
+            s.put(keys.key(topics.COMMAND, 1), codec.encode(
+                "vehicle", 1, step, codec.Command(tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
+                congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(0.5)
+    finally:
+        s.close()
+    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
+                             capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0, resumed.stderr
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    f = _summary(out)["followers"]
+    assert f["1"]["clamped_commands"] >= 1
+    assert f["2"]["clamped_commands"] == f["3"]["clamped_commands"] == 0

@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread).
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 256 * 1024
 #: Largest number of elements in one array, and of items in one list (a channel report lists
@@ -139,7 +139,8 @@ class PlantTruth:
 
     Rows follow ``ids``. ``tau`` is the thrust applied over step ``step`` and ``tau_d`` the
     total disturbance then, as the nominal model sees it (body frame, N and N m); ``current``
-    the ocean current at each vehicle then (NED, m/s).
+    the ocean current at each vehicle then (NED, m/s); ``clamped`` the vehicles whose command
+    for the step the thrusters saturated at tau_max.
     """
 
     KIND: typing.ClassVar[str] = "plant"
@@ -153,6 +154,7 @@ class PlantTruth:
     #: but past the deadline.
     silent: tuple[int, ...]
     late: tuple[int, ...]
+    clamped: tuple[int, ...]
 
 
 @dataclass(frozen=True)
