@@ -55,6 +55,8 @@ class SummaryBuilder:
         self.broadcasts = {i: 0 for i in self.ids}
         self.fallbacks = {i: 0 for i in self.ids}
         self.budget_hits = {i: 0 for i in self.ids}
+        #: Neighbour packets a follower dropped as ones the protocol cannot produce.
+        self.rejected_packets = {i: 0 for i in self.ids}
         #: Steps whose command the thrusters saturated (ocean.plant: beyond tau_max).
         self.clamped_commands = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
@@ -132,12 +134,15 @@ class SummaryBuilder:
                                             "event": event, "cause": cause})
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool,
-                      solve_ms: tuple[float, float] | None = None, budget_hits: int = 0) -> None:
+                      solve_ms: tuple[float, float] | None = None, budget_hits: int = 0,
+                      rejected_packets: int = 0) -> None:
         """One step's telemetry of follower i; ``solve_ms``: (outer, inner) solve times;
-        ``budget_hits``: outer variants that ended on their iteration budget."""
+        ``budget_hits``: outer variants that ended on their iteration budget;
+        ``rejected_packets``: neighbour packets it dropped as malformed."""
         self.broadcasts[i] += int(triggered)
         self.fallbacks[i] += int(fallback)
         self.budget_hits[i] += int(budget_hits)
+        self.rejected_packets[i] += int(rejected_packets)
         if solve_ms is not None:
             if triggered:
                 self._outer_ms.append(float(solve_ms[0]))
@@ -159,6 +164,7 @@ class SummaryBuilder:
                 "solver_fallbacks": self.fallbacks[i],
                 "outer_budget_hits": self.budget_hits[i],
                 "clamped_commands": self.clamped_commands[i],
+                "rejected_packets": self.rejected_packets[i],
                 "restarts": self.restarts[i],
                 "deadline_misses": self.deadline_misses[i],
                 "silent_steps": self.silent_steps[i],
@@ -252,6 +258,7 @@ def table(summary: dict) -> str:
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
     rows.append(("outer budget hits", *[str(f[i].get("outer_budget_hits", 0)) for i in ids]))
     rows.append(("clamped commands", *[str(f[i].get("clamped_commands", 0)) for i in ids]))
+    rows.append(("rejected packets", *[str(f[i].get("rejected_packets", 0)) for i in ids]))
     rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)

@@ -45,17 +45,40 @@ def test_extrapolation_goes_straight_at_the_last_attitude():
     assert np.linalg.norm(step[0]) == pytest.approx(dt * np.hypot(0.5, 0.1))
 
 
+def _table(senders):
+    return NeighbourTable(senders, t_max=5, horizon=15, max_interval=5)
+
+
 def test_table_keeps_the_newest_packet_per_sender():
-    table = NeighbourTable((0, 2), t_max=5)
-    table.receive([_straight_packet(7), _straight_packet(3)])
-    table.receive([_straight_packet(5)])
+    table = _table((0, 2))
+    table.receive([_straight_packet(7), _straight_packet(3)], 8)
+    table.receive([_straight_packet(5)], 9)
     assert table.newest[2].sent_step == 7
-    table.receive([Packet(9, 8, 1, np.zeros((16, 5)), np.zeros((15, 5)))])
+    table.receive([Packet(9, 8, 1, np.zeros((16, 5)), np.zeros((15, 5)))], 10)
     assert 9 not in table.newest
+    assert table.rejected == 0
+
+
+@pytest.mark.parametrize("bad", [
+    Packet(2, 7, 5, np.zeros((0, 5)), np.zeros((0, 5))),      # issue 21: empty arrays
+    Packet(2, 7, 5, np.zeros((16, 5)), np.zeros((3, 5))),     # a nu plan cut short
+    Packet(2, 7, 5, np.zeros((40, 5)), np.zeros((39, 5))),    # another horizon
+    Packet(2, 12, 5, np.zeros((16, 5)), np.zeros((15, 5))),   # stamped after its delivery
+    Packet(2, 7, 0, np.zeros((16, 5)), np.zeros((15, 5))),    # no interval rule (20) gives
+    Packet(2, 7, 10**6, np.zeros((16, 5)), np.zeros((15, 5))),  # "fresh" for ever
+])
+def test_a_packet_the_protocol_cannot_produce_is_dropped_and_counted(bad):
+    table = _table((2,))
+    table.receive([_straight_packet(5)], 10)
+    table.receive([bad], 10)
+    assert table.rejected == 1 and table.check(bad, 10) is not None
+    assert table.newest[2].sent_step == 5                    # what it had
+    eta, nu = shifted(table.newest[2], 10, 15, 0.2)          # still usable
+    assert eta.shape == (16, 5)
 
 
 def test_freshness_is_interval_plus_t_max():
-    table = NeighbourTable((2,), t_max=5)
-    table.receive([_straight_packet(10)])      # interval 5
+    table = _table((2,))
+    table.receive([_straight_packet(10)], 11)     # interval 5
     assert table.fresh(2, 20) is not None
     assert table.fresh(2, 21) is None

@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread).
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 256 * 1024
 #: Largest number of elements in one array, and of items in one list (a channel report lists
@@ -118,7 +118,9 @@ class Telemetry:
     ``disturbance``: the FESO estimate as a body force (N, N m); ``solve_ms``: outer and inner
     solve times; ``costs``: at a trigger, [V^1, V^{H*}, V^{H_max}] of rule (20) (NaN: not
     solved, or not a trigger; inf: a failed solve); ``budget_hits``: the variants of this
-    trigger whose Gauss-Newton iterations were spent before it converged (vehicle.outer).
+    trigger whose Gauss-Newton iterations were spent before it converged (vehicle.outer);
+    ``rejected_packets``: packets of this step's inbox the vehicle dropped as ones the protocol
+    cannot produce (vehicle.neighbours).
     """
 
     KIND: typing.ClassVar[str] = "telemetry"
@@ -126,6 +128,7 @@ class Telemetry:
     interval: int
     fallback: bool
     budget_hits: int
+    rejected_packets: int
     tau: np.ndarray = _array(5)
     nu_ref: np.ndarray = _array(5)
     disturbance: np.ndarray = _array(5)

@@ -55,6 +55,9 @@ class StepOutput:
     costs: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     #: At a trigger, the variants whose Gauss-Newton iterations ran out (vehicle.outer).
     budget_hits: int = 0
+    #: Neighbour packets of this step's inbox that the protocol cannot produce, dropped
+    #: (vehicle.neighbours.NeighbourTable.check).
+    rejected_packets: int = 0
 
 
 class DrmpcController:
@@ -84,7 +87,8 @@ class DrmpcController:
         # with relaying, the leader's packets also come inside the neighbours' (any follower
         # may hold one), so its slot is kept even when UUV_i does not hear it directly
         heard = (tuple(sorted({LEADER_ID, *self.senders})) if c.relay_leader else self.senders)
-        self.table = NeighbourTable(heard, scenario.channel.t_max)
+        self.table = NeighbourTable(heard, scenario.channel.t_max, self.n,
+                                    max(c.h_max, scenario.leader.broadcast_every))
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
@@ -149,10 +153,11 @@ class DrmpcController:
             self.reset(k, eta, nu)
         else:
             self.feso.update(eta, self.tau_prev)
-        self.table.receive(packets)
+        rejected_before = self.table.rejected
+        self.table.receive(packets, k)
         if self.config.relay_leader:
             self.table.receive([p.leader for p in packets if p.sender in self.senders
-                                and p.leader is not None and p.leader.sender == LEADER_ID])
+                                and p.leader is not None and p.leader.sender == LEADER_ID], k)
         packet, triggered, fallback, budget_hits = None, False, False, 0
         costs = np.full(3, np.nan)
         outer_ms = 0.0
@@ -171,7 +176,8 @@ class DrmpcController:
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
                           disturbance=disturbance, solve_ms=(outer_ms, inner_ms), costs=costs,
-                          budget_hits=budget_hits)
+                          budget_hits=budget_hits,
+                          rejected_packets=self.table.rejected - rejected_before)
 
     def _disturbance(self) -> np.ndarray:
         """The FESO's estimate as a body force (N, N m; zero without the observer)."""

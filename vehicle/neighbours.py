@@ -51,17 +51,46 @@ def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarr
 
 
 class NeighbourTable:
-    """The newest packet of each sender UUV_i hears."""
+    """The newest packet of each sender UUV_i hears.
 
-    def __init__(self, senders: tuple[int, ...], t_max: int):
+    A packet is taken only if it is one the protocol can produce (:meth:`check`): the codec has
+    checked its types and that its numbers are finite, but a member's bug or a process taken
+    over can still send a prediction of the wrong length, one stamped after the step it
+    arrives at, or an interval no rule (20) picks. Such a packet is dropped and counted
+    (``rejected``), and UUV_i goes on with what it had: nothing a neighbour sends can raise
+    here or in :func:`shifted`.
+    """
+
+    def __init__(self, senders: tuple[int, ...], t_max: int, horizon: int,
+                 max_interval: int):
         self.senders = senders
         self.t_max = t_max
+        self.horizon = horizon
+        #: The longest interval a packet may announce (H_max, or the leader's broadcast_every).
+        self.max_interval = max_interval
         self.newest: dict[int, Packet] = {}
+        #: Packets dropped by :meth:`check`, since the start.
+        self.rejected = 0
 
-    def receive(self, packets) -> None:
-        """Keeps the newest packet per sender; ignores senders UUV_i does not hear."""
+    def check(self, p: Packet, step: int) -> str | None:
+        """Why packet ``p``, delivered at ``step``, cannot be taken, or None if it can."""
+        if p.eta.shape != (self.horizon + 1, model.DOF) or p.nu.shape != (self.horizon,
+                                                                          model.DOF):
+            return (f"prediction of shape {p.eta.shape} / {p.nu.shape}, expected "
+                    f"{(self.horizon + 1, model.DOF)} / {(self.horizon, model.DOF)}")
+        if not 0 <= p.sent_step < step:
+            return f"sent at step {p.sent_step}, delivered at step {step}"
+        if not 1 <= p.interval <= self.max_interval:
+            return f"interval {p.interval} outside 1..{self.max_interval}"
+        return None
+
+    def receive(self, packets, step: int) -> None:
+        """Keeps the newest valid packet per sender; ignores senders UUV_i does not hear."""
         for p in packets:
             if p.sender not in self.senders:
+                continue
+            if self.check(p, step) is not None:
+                self.rejected += 1
                 continue
             old = self.newest.get(p.sender)
             if old is None or p.sent_step > old.sent_step:
