@@ -101,8 +101,10 @@ def run(args, scenario: Scenario, log) -> int:
                 log.info("holding the clock at step %d for vehicle %d", current["step"], i)
             return json.dumps({"step": current["step"]}).encode()
 
-        def on_join(parameters: str) -> bytes:
-            i = node.query_id(parameters, ids)
+        def on_join(parameters: str, i: int) -> bytes:
+            # i is the asker's: the router lets only vehicle i ask join/<i>
+            if i not in ids:
+                raise ValueError(f"no vehicle {i} in this run")
             fields = topics.query_fields(parameters)
             cause = fields.get("cause", topics.RESTARTED).replace("-", " ")
             step = current["step"] + topics.JOIN_MARGIN
@@ -147,7 +149,7 @@ def run(args, scenario: Scenario, log) -> int:
         b.subscribe(topics.COMMAND, on_command, steps=window)
         b.subscribe(topics.CONTROL, on_control)
         b.watch_alive(live.on_change)
-        b.queryable(topics.JOIN_QUERY, on_join)
+        b.queryable(topics.JOIN_QUERY, on_join, by_id=True)
         b.queryable(topics.HOLD_QUERY, on_hold)
         b.queryable(topics.FAULT_QUERY, on_fault)
         b.declare_alive()

@@ -241,3 +241,36 @@ def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
     f = _summary(out)["followers"]
     assert f["1"]["clamped_commands"] >= 1
     assert f["2"]["clamped_commands"] == f["3"]["clamped_commands"] == 0
+
+
+def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
+    """Issue 21, row 4: any vehicle could ask ``join?id=2`` and the ocean dropped vehicle 2 to
+    let it join again (37 asks: 51 silent steps). The join query is keyed by the asker now
+    (``join/<i>``), and the router lets vehicle i's login ask only its own: vehicle 1's asks
+    for vehicle 2 get no answer, and the run is the unattacked one, bit for bit."""
+    clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
+    out = tmp_path / "join"
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--duration", "10",
+                          "--paused")
+    wait_step(out, topics.PAUSE_STEP)
+    info = json.loads((out / "processes.json").read_text())
+    creds, run = Path(info["credentials"]), info["run"]
+    keys = topics.Keys(run)
+    s = _outsider(info["endpoint"], access.read(creds / "vehicle-1.json"))
+    try:
+        for selector in (f"{keys.query(topics.join_query(2))}?cause=restarted",
+                         f"{keys.query(topics.JOIN_QUERY)}?id=2&cause=restarted"):
+            for _ in range(3):
+                replies = [r for r in s.get(selector, timeout=1.0) if r.ok is not None]
+                assert replies == [], selector
+    finally:
+        s.close()
+    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
+                             capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0, resumed.stderr
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    got = _summary(out)
+    assert got["trajectory_sha256"] == clean["trajectory_sha256"]
+    assert got["followers"]["2"]["silent_steps"] == 0
+    assert got["followers"]["2"]["membership"] == clean["followers"]["2"]["membership"]

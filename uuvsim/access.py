@@ -7,7 +7,7 @@ lets each user put only on its own streams (docs/architecture.md section 5):
 - ``ocean``: ``state/*``, ``clock``, ``plant``, ``control`` (membership announcements);
   answers the ``join``, ``hold`` and ``fault`` queries;
 - ``leader``: ``tx/0``; ``channel``: ``rx/*``, ``channel``;
-- ``vehicle-<i>``: ``cmd/<i>``, ``tx/<i>``, ``telemetry/<i>``; asks ``join``;
+- ``vehicle-<i>``: ``cmd/<i>``, ``tx/<i>``, ``telemetry/<i>``; asks ``join/<i>`` (its own only);
 - ``supervisor``: ``control``; answers ``supervisor``, asks ``hold`` and ``fault``; ``cli``
   (the fault commands): asks ``supervisor``;
 - ``router``: a router linked to this one (another host) carries everyone's messages. A router
@@ -141,13 +141,13 @@ def acl(run: str, ids, routers: list[str] = ()) -> dict:
     s = topics
     grant("ocean", *speaks("ocean", 0, [f"{s.STATE.name}/*", s.CLOCK.name, s.PLANT.name,
                                         s.CONTROL.name]),
-          answers(s.JOIN_QUERY, s.HOLD_QUERY, s.FAULT_QUERY))
+          answers(f"{s.JOIN_QUERY}/*", s.HOLD_QUERY, s.FAULT_QUERY))
     grant("leader", *speaks("leader", 0, [f"{s.TX.name}/0"]))
     grant("channel", *speaks("channel", 0, [f"{s.INBOX.name}/*", s.CHANNEL.name]))
     for i in ids:
         grant(user("vehicle", i), *speaks("vehicle", i, [
             f"{s.COMMAND.name}/{i}", f"{s.TX.name}/{i}", f"{s.TELEMETRY.name}/{i}"]),
-            asks(s.JOIN_QUERY))
+            asks(topics.join_query(i)))
     grant("supervisor", *speaks("supervisor", 0, [s.CONTROL.name]),
           answers(s.SUPERVISOR_QUERY), asks(s.HOLD_QUERY, s.FAULT_QUERY))
     grant(CLI, asks(s.SUPERVISOR_QUERY))

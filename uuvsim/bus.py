@@ -263,18 +263,26 @@ class Bus:
         self._keep.append(self.session.liveliness().declare_subscriber(
             self.keys.alive(), on_sample, history=True))
 
-    def queryable(self, name: str, answer: Callable[[str], bytes]) -> None:
-        """Answers queries on ``name`` with ``answer(parameters)`` (inside the callback)."""
+    def queryable(self, name: str, answer: Callable[..., bytes], by_id: bool = False) -> None:
+        """Answers queries on ``name`` with ``answer(parameters)`` (inside the callback). With
+        ``by_id``, queries on ``name/<id>`` with ``answer(parameters, id)``: the id is taken
+        from the key, on which the router lets only that id's login ask (uuvsim.access), never
+        from what the asker writes in its parameters."""
 
         def on_query(query: zenoh.Query) -> None:
+            key = str(query.key_expr)
             try:
-                payload = answer(str(query.parameters))
+                if by_id:
+                    payload = answer(str(query.parameters), int(key.rsplit("/", 1)[1]))
+                else:
+                    payload = answer(str(query.parameters))
             except Exception as err:  # an answer must always come back
                 log.exception("query %s failed", name)
                 payload = json.dumps({"error": str(err)}).encode()
-            query.reply(self.keys.query(name), payload)
+            query.reply(key if by_id else self.keys.query(name), payload)
 
-        self._keep.append(self.session.declare_queryable(self.keys.query(name), on_query))
+        key = f"{self.keys.query(name)}/*" if by_id else self.keys.query(name)
+        self._keep.append(self.session.declare_queryable(key, on_query))
 
     def ask(self, name: str, parameters: str = "", timeout_s: float = 5.0) -> bytes | None:
         """Sends one query to ``name`` and returns the first reply's payload, or None."""

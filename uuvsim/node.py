@@ -279,7 +279,7 @@ def join(b: bus.Bus, ident: int, log: logging.Logger, cause: str,
     topics.RESTARTED or topics.FELL_BEHIND."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        reply = b.ask(topics.JOIN_QUERY, f"id={ident}&cause={cause.replace(' ', '-')}",
+        reply = b.ask(topics.join_query(ident), f"cause={cause.replace(' ', '-')}",
                       timeout_s=2.0)
         if reply is not None:
             answer = json.loads(reply)

@@ -65,6 +65,12 @@ EXITED, KILLED, HUNG = "exited", "killed", "hang past the deadline"
 RESTARTED, FELL_BEHIND = "restarted", "fell behind"
 
 
+def join_query(ident: int) -> str:
+    """Vehicle ``ident``'s join query, ``join/<ident>``: keyed by the asker, so that the router
+    lets only vehicle ``ident``'s login ask it (uuvsim.access), and nobody asks for another."""
+    return f"{JOIN_QUERY}/{ident}"
+
+
 def query_fields(parameters: str) -> dict[str, str]:
     """The ``key=value`` pairs of a query's parameters (``id=2&cause=restarted``)."""
     return dict(p.split("=", 1) for p in parameters.split("&") if "=" in p)
