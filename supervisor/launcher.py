@@ -67,6 +67,11 @@ class Collector:
     #: Departures and joins announced by the ocean: (step, event, vehicle, cause).
     membership: list[tuple[int, str, int, str]] = field(default_factory=list)
     own_rejected: int = 0
+    #: Step -> the vehicles whose telemetry of that step was taken: one per vehicle and step.
+    #: A second copy (a member's bug, or a process taken over: 50 copies used to count 50
+    #: broadcasts) is dropped and counted in ``duplicates``.
+    telemetry_seen: dict[int, set[int]] = field(default_factory=dict)
+    duplicates: int = 0
 
     def __post_init__(self):
         self.path = ReferencePath(self.scenario.leader)
@@ -78,6 +83,11 @@ class Collector:
 
     def on_telemetry(self, m: codec.Message, i: int) -> None:
         with self.lock:
+            seen = self.telemetry_seen.setdefault(m.step, set())
+            if i in seen:
+                self.duplicates += 1
+                return
+            seen.add(i)
             if m.step in self.silent_at:
                 self._telemetry(m.step, i, m.body)
             elif m.step >= self.next_step:
@@ -134,6 +144,7 @@ class Collector:
                 errors = self.builder.add_step(k, etas, eta0, currents, p.silent, p.clamped)
                 self.silent_at[k] = frozenset(p.silent)
                 self.silent_at.pop(k - 2000, None)
+                self.telemetry_seen.pop(k - 2000, None)
                 for i, t in self.pending.pop(k, []):
                     self._telemetry(k, i, t)
                 for i in p.late:
@@ -154,7 +165,8 @@ class Collector:
                 cause = topics.KILLED
             self.builder.add_membership(step, event, i, cause)
         self.builder.channel = channel_core.summary_section(self.channel_totals)
-        self.builder.rejected = sum(self.rejected_by.values()) + self.own_rejected
+        self.builder.rejected = (sum(self.rejected_by.values()) + self.own_rejected
+                                 + self.duplicates)
         self.builder.cpu_s = {**self.cpu_by, "supervisor": time.process_time()}
 
 

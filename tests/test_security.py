@@ -274,3 +274,39 @@ def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
     assert got["trajectory_sha256"] == clean["trajectory_sha256"]
     assert got["followers"]["2"]["silent_steps"] == 0
     assert got["followers"]["2"]["membership"] == clean["followers"]["2"]["membership"]
+
+
+def test_a_members_copies_of_its_telemetry_count_once(tmp_path, supervisors):
+    """Issue 21, row 8: 50 copies of one telemetry message counted as 50 broadcasts. With
+    vehicle 1's login, 50 copies of a triggering telemetry of step 0 (already taken, while the
+    run is held at step 1): the supervisor takes one telemetry per vehicle and step, so the
+    summary is the unattacked run's and the 50 are rejected."""
+    clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
+    out = tmp_path / "copies"
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--duration", "10",
+                          "--paused")
+    wait_step(out, topics.PAUSE_STEP)        # step 0 is in the summary
+    info = json.loads((out / "processes.json").read_text())
+    creds, run = Path(info["credentials"]), info["run"]
+    keys = topics.Keys(run)
+    body = codec.encode("vehicle", 1, 0, codec.Telemetry(
+        True, 1, False, 0, 0, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
+        np.full(3, np.nan)))
+    s = _outsider(info["endpoint"], access.read(creds / "vehicle-1.json"))
+    try:
+        for _ in range(50):
+            s.put(keys.key(topics.TELEMETRY, 1), body,
+                  congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(0.5)
+    finally:
+        s.close()
+    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
+                             capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0, resumed.stderr
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    got = _summary(out)
+    assert got["trajectory_sha256"] == clean["trajectory_sha256"]
+    for i, f in clean["followers"].items():
+        assert got["followers"][i]["broadcasts"] == f["broadcasts"], i
+    assert got["rejected_messages"] >= 50
