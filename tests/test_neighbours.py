@@ -45,8 +45,11 @@ def test_extrapolation_goes_straight_at_the_last_attitude():
     assert np.linalg.norm(step[0]) == pytest.approx(dt * np.hypot(0.5, 0.1))
 
 
+NU_MAX = (1.5, 0.6, 0.6, 0.17, 0.35)
+
+
 def _table(senders):
-    return NeighbourTable(senders, t_max=5, horizon=15, max_interval=5)
+    return NeighbourTable(senders, t_max=5, horizon=15, max_interval=5, nu_max=NU_MAX)
 
 
 def test_table_keeps_the_newest_packet_per_sender():
@@ -66,6 +69,7 @@ def test_table_keeps_the_newest_packet_per_sender():
     Packet(2, 12, 5, np.zeros((16, 5)), np.zeros((15, 5))),   # stamped after its delivery
     Packet(2, 7, 0, np.zeros((16, 5)), np.zeros((15, 5))),    # no interval rule (20) gives
     Packet(2, 7, 10**6, np.zeros((16, 5)), np.zeros((15, 5))),  # "fresh" for ever
+    Packet(2, 7, 5, np.zeros((16, 5)), np.full((15, 5), 4.0)),  # faster than any plan
 ])
 def test_a_packet_the_protocol_cannot_produce_is_dropped_and_counted(bad):
     table = _table((2,))

@@ -88,7 +88,7 @@ class DrmpcController:
         # may hold one), so its slot is kept even when UUV_i does not hear it directly
         heard = (tuple(sorted({LEADER_ID, *self.senders})) if c.relay_leader else self.senders)
         self.table = NeighbourTable(heard, scenario.channel.t_max, self.n,
-                                    max(c.h_max, scenario.leader.broadcast_every))
+                                    max(c.h_max, scenario.leader.broadcast_every), c.nu_max)
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)

@@ -22,6 +22,10 @@ import numpy as np
 from uuvsim import model
 from uuvsim.codec import Packet
 
+#: A packet's predicted velocities may reach this multiple of nu_max (eq. 19's box) before it
+#: is taken for one no controller made.
+NU_PLAUSIBLE = 2.0
+
 
 def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(eta(s), s = 0..length, nu(s), s = 0..length) of ``packet`` as seen at ``step``."""
@@ -56,16 +60,19 @@ class NeighbourTable:
     A packet is taken only if it is one the protocol can produce (:meth:`check`): the codec has
     checked its types and that its numbers are finite, but a member's bug or a process taken
     over can still send a prediction of the wrong length, one stamped after the step it
-    arrives at, or an interval no rule (20) picks. Such a packet is dropped and counted
+    arrives at, an interval no rule (20) picks, or velocities no plan has (every plan keeps
+    |nu| <= nu_max, eq. 19; the check allows NU_PLAUSIBLE times that, for the leader's path
+    and the compact frame's rounding). Such a packet is dropped and counted
     (``rejected``), and UUV_i goes on with what it had: nothing a neighbour sends can raise
     here or in :func:`shifted`.
     """
 
     def __init__(self, senders: tuple[int, ...], t_max: int, horizon: int,
-                 max_interval: int):
+                 max_interval: int, nu_max):
         self.senders = senders
         self.t_max = t_max
         self.horizon = horizon
+        self.nu_bound = NU_PLAUSIBLE * np.asarray(nu_max, dtype=float)
         #: The longest interval a packet may announce (H_max, or the leader's broadcast_every).
         self.max_interval = max_interval
         self.newest: dict[int, Packet] = {}
@@ -82,6 +89,8 @@ class NeighbourTable:
             return f"sent at step {p.sent_step}, delivered at step {step}"
         if not 1 <= p.interval <= self.max_interval:
             return f"interval {p.interval} outside 1..{self.max_interval}"
+        if np.any(np.abs(p.nu) > self.nu_bound):
+            return f"velocities beyond {NU_PLAUSIBLE:g} nu_max"
         return None
 
     def receive(self, packets, step: int) -> None:
