@@ -211,25 +211,18 @@ def test_a_process_without_its_credentials_says_so(tmp_path, processes):
     assert done.returncode == 2 and "nope.json: cannot be used" in done.stderr
 
 
-def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
-    """Issue 21, row 1: vehicle 1's own login puts cmd/1 with 1e4 N of surge (finite, 30 times
-    tau_max) for the next steps, ahead of the real ones, while the run is held at its first
-    step. The ocean integrates a command as soon as it is in, so it flies the forged ones; it
-    used to die of an overflow there. The thrusters now saturate at tau_max: the run ends
-    normally and the clamped commands are counted, for vehicle 1 only."""
-    out = tmp_path / "absurd"
-    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--duration", "20",
-                          "--paused")
+def _attack_held_run(supervisors, out: Path, user: str, attack, *up_args: str) -> dict:
+    """Starts smoke through the processes held at its first step (--paused), lets ``attack(
+    session, keys)`` act with ``user``'s own login, resumes the run and returns its summary
+    (the run must end with exit 0). Held, so that where an attack lands does not depend on
+    the machine's speed."""
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused", *up_args)
     wait_step(out, topics.PAUSE_STEP)
     info = json.loads((out / "processes.json").read_text())
     creds, run = Path(info["credentials"]), info["run"]
-    keys = topics.Keys(run)
-    s = _outsider(info["endpoint"], access.read(creds / "vehicle-1.json"))
+    s = _outsider(info["endpoint"], access.read(creds / f"{user}.json"))
     try:
-        for step in range(topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 4):
-            s.put(keys.key(topics.COMMAND, 1), codec.encode(
-                "vehicle", 1, step, codec.Command(tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
-                congestion_control=zenoh.CongestionControl.BLOCK)
+        attack(s, topics.Keys(run))
         time.sleep(0.5)
     finally:
         s.close()
@@ -238,7 +231,24 @@ def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
     assert resumed.returncode == 0, resumed.stderr
     status, err = _finish(p)
     assert status == 0, err[-2000:]
-    f = _summary(out)["followers"]
+    return _summary(out)
+
+
+def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
+    """Issue 21, row 1: vehicle 1's own login puts cmd/1 with 1e4 N of surge (finite, 30 times
+    tau_max) for the next steps, ahead of the real ones, while the run is held at its first
+    step. The ocean integrates a command as soon as it is in, so it flies the forged ones; it
+    used to die of an overflow there. The thrusters now saturate at tau_max: the run ends
+    normally and the clamped commands are counted, for vehicle 1 only."""
+
+    def attack(s, keys):
+        for step in range(topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 4):
+            s.put(keys.key(topics.COMMAND, 1), codec.encode(
+                "vehicle", 1, step, codec.Command(tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
+                congestion_control=zenoh.CongestionControl.BLOCK)
+
+    f = _attack_held_run(supervisors, tmp_path / "absurd", "vehicle-1", attack,
+                         "--duration", "20")["followers"]
     assert f["1"]["clamped_commands"] >= 1
     assert f["2"]["clamped_commands"] == f["3"]["clamped_commands"] == 0
 
@@ -249,28 +259,16 @@ def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
     (``join/<i>``), and the router lets vehicle i's login ask only its own: vehicle 1's asks
     for vehicle 2 get no answer, and the run is the unattacked one, bit for bit."""
     clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
-    out = tmp_path / "join"
-    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--duration", "10",
-                          "--paused")
-    wait_step(out, topics.PAUSE_STEP)
-    info = json.loads((out / "processes.json").read_text())
-    creds, run = Path(info["credentials"]), info["run"]
-    keys = topics.Keys(run)
-    s = _outsider(info["endpoint"], access.read(creds / "vehicle-1.json"))
-    try:
+
+    def attack(s, keys):
         for selector in (f"{keys.query(topics.join_query(2))}?cause=restarted",
                          f"{keys.query(topics.JOIN_QUERY)}?id=2&cause=restarted"):
             for _ in range(3):
                 replies = [r for r in s.get(selector, timeout=1.0) if r.ok is not None]
                 assert replies == [], selector
-    finally:
-        s.close()
-    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
-                             capture_output=True, text=True, timeout=60)
-    assert resumed.returncode == 0, resumed.stderr
-    status, err = _finish(p)
-    assert status == 0, err[-2000:]
-    got = _summary(out)
+
+    got = _attack_held_run(supervisors, tmp_path / "join", "vehicle-1", attack,
+                           "--duration", "10")
     assert got["trajectory_sha256"] == clean["trajectory_sha256"]
     assert got["followers"]["2"]["silent_steps"] == 0
     assert got["followers"]["2"]["membership"] == clean["followers"]["2"]["membership"]
@@ -282,30 +280,17 @@ def test_a_members_copies_of_its_telemetry_count_once(tmp_path, supervisors):
     run is held at step 1): the supervisor takes one telemetry per vehicle and step, so the
     summary is the unattacked run's and the 50 are rejected."""
     clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
-    out = tmp_path / "copies"
-    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--duration", "10",
-                          "--paused")
-    wait_step(out, topics.PAUSE_STEP)        # step 0 is in the summary
-    info = json.loads((out / "processes.json").read_text())
-    creds, run = Path(info["credentials"]), info["run"]
-    keys = topics.Keys(run)
     body = codec.encode("vehicle", 1, 0, codec.Telemetry(
         True, 1, False, 0, 0, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
         np.full(3, np.nan)))
-    s = _outsider(info["endpoint"], access.read(creds / "vehicle-1.json"))
-    try:
+
+    def attack(s, keys):
         for _ in range(50):
             s.put(keys.key(topics.TELEMETRY, 1), body,
                   congestion_control=zenoh.CongestionControl.BLOCK)
-        time.sleep(0.5)
-    finally:
-        s.close()
-    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
-                             capture_output=True, text=True, timeout=60)
-    assert resumed.returncode == 0, resumed.stderr
-    status, err = _finish(p)
-    assert status == 0, err[-2000:]
-    got = _summary(out)
+
+    got = _attack_held_run(supervisors, tmp_path / "copies", "vehicle-1", attack,
+                           "--duration", "10")
     assert got["trajectory_sha256"] == clean["trajectory_sha256"]
     for i, f in clean["followers"].items():
         assert got["followers"][i]["broadcasts"] == f["broadcasts"], i
