@@ -408,8 +408,9 @@ class OuterNmpc:
         sensitivity = ca.Function("outer_sensitivity", [u, p],
                                   [ca.densify(ca.jacobian(etas, u))])
         # The line search's point: z of (u, slack) with its gaps closed by the rollout, its
-        # cost and terminal-set value, in one call. nu(0..N-1) is summed as numpy's cumsum sums
-        # (the moves first, then nu(-1)), so that z is the one _shooting_point made before.
+        # cost and terminal-set value, in one call. nu(0..N-1) is the moves' running sum plus
+        # nu(-1), in that order (as numpy's cumsum of the moves then + nu(-1) sums it), so that z
+        # is bit for bit the one the line search used when it was assembled in numpy.
         slack_sym = ca.SX.sym("slack")
         parts = [None] * self._nz
         acc = 0
@@ -512,7 +513,7 @@ class OuterNmpc:
                                 iterations=max(1, min(self.config.outer_iterations, left)))
             left -= self.last_iterations
             self.last_trigger_iterations += self.last_iterations
-            if not out[1].ok:
+            if h == 1 and not out[1].ok:
                 break
             if h > 1 and accept is not None and accept({k: v.cost for k, v in out.items()}):
                 break
