@@ -20,6 +20,13 @@ from ocean.current import CurrentField
 from uuvsim import model, seeds
 from uuvsim.scenario import Scenario
 
+#: Eq. 42's disturbance is cubic in the surge speed: a test signal for the speeds the controller
+#: keeps (|nu| <= nu_max, eq. 19). Evaluated far beyond them it outgrows every damping term and
+#: the plant diverges (smoke's UUV held at tau_max surge: u 2.3 m/s at step 10, an overflow by
+#: step 15, and the ocean died: issue 21). So the ocean evaluates it at the body velocity
+#: saturated at this multiple of nu_max; no honest run comes near it (golden summaries equal).
+DISTURBANCE_NU_LIMIT = 2.0
+
 
 def current_field(scenario: Scenario) -> CurrentField | None:
     """The scenario's ocean current (None: still water), seeded per component from the run's
@@ -69,6 +76,8 @@ class FleetPlant:
         #: The thrusters' limit (N, N m): what the controller is told it may command
         #: (ControllerConfig.tau_max), and all any command gets.
         self.tau_max = np.asarray(scenario.controller.tau_max, dtype=float)
+        self.nu_limit = DISTURBANCE_NU_LIMIT * np.asarray(scenario.controller.nu_max,
+                                                          dtype=float)
         self.current = current_field(scenario)
         cfg = scenario.plant
         self.plants: dict[int, Plant] = {}
@@ -90,9 +99,11 @@ class FleetPlant:
         return self.current.velocity(self.plants[i].state[model.POSITION], t)
 
     def disturbance(self, p: Plant, t: float, state: np.ndarray) -> np.ndarray:
-        """The external body force on plant ``p`` at time t (s) (N, N m)."""
+        """The external body force on plant ``p`` at time t (s) (N, N m). Eq. 42 is evaluated
+        at the body velocity saturated at DISTURBANCE_NU_LIMIT times nu_max."""
         if self.scenario.plant.disturbance == "eq42":
-            return model.disturbance_eq42(t, state[model.DOF:], p.params)
+            nu = np.clip(state[model.DOF:], -self.nu_limit, self.nu_limit)
+            return model.disturbance_eq42(t, nu, p.params)
         return np.zeros(model.DOF)
 
     def step(self, k: int, commands: dict[int, np.ndarray | None]) -> None:

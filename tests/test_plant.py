@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ocean.plant import FleetPlant
+from ocean.plant import DISTURBANCE_NU_LIMIT, FleetPlant
 from uuvsim import model
 
 
@@ -29,3 +29,15 @@ def test_a_command_within_bounds_is_applied_as_it_is(smoke):
     np.testing.assert_array_equal(plant.plants[2].tau, tau)
     plant.step_one(1, 2, None)                  # silent: zero thrust, nothing clamped
     assert not plant.plants[2].clamped
+
+
+def test_a_plant_held_at_tau_max_stays_finite(smoke):
+    """Issue 21: eq. 42's disturbance is cubic in u; a vehicle held at tau_max surge (a member
+    taken over that wins every command race) drove u past 2.3 m/s by step 10 and overflowed
+    the ocean by step 15. Evaluated at nu saturated at twice nu_max, the plant settles."""
+    plant = FleetPlant(smoke)
+    for k in range(200):
+        plant.step_one(k, 1, np.array([1e4, 0.0, 0.0, 0.0, 0.0]))
+    nu = plant.plants[1].state[model.DOF:]
+    assert np.all(np.isfinite(nu))
+    assert nu[model.U] < DISTURBANCE_NU_LIMIT * smoke.controller.nu_max[model.U] * 1.5
