@@ -34,18 +34,29 @@ def run(args, scenario: Scenario, log) -> int:
 
     def on_control(m, _i) -> None:
         c = m.body
-        if c.action == "join" and c.target in ids:
+        if m.role == "supervisor" and c.action == "incarnation":
+            live.incarnation(c.text, c.target, c.value)
+        if m.role == "ocean" and c.action == "join" and c.target in ids:
             members.join(c.target, c.value)
             log.info("vehicle %d joins at step %d", c.target, c.value)
 
     with node.connect(args, ROLE, 0, log) as b:
-        b.subscribe(topics.TX, lambda m, j: mailbox.put(topics.TX, j, m.step, m.body),
-                    steps=window)
+        clock = {"step": -1}
+
+        def on_tx(m, j) -> str | None:
+            # The first broadcast of a sender and step wins. No rule against one stamped ahead
+            # of the clock heard (but the window's): Zenoh orders each sender's messages, not
+            # those of different senders, and under load (a member flooding its own key) the
+            # channel heard honest broadcasts 3 steps ahead of its clock.
+            return mailbox.offer(topics.TX, j, m)
+
+        if args.realtime:    # a late broadcast goes out in the next step
+            mailbox.accept_late(topics.TX)
+        b.subscribe(topics.TX, on_tx, steps=window)
         b.subscribe(topics.CONTROL, on_control)
         if needs_positions:
-            b.subscribe(topics.STATE, lambda m, i: mailbox.put(topics.STATE, i, m.step,
-                                                                 m.body.eta), steps=window)
-        clock = {"step": -1}
+            b.subscribe(topics.STATE, lambda m, i: mailbox.offer(topics.STATE, i, m, m.body.eta),
+                        steps=window)
 
         def on_clock(m, _i) -> None:
             with mailbox.cond:
@@ -104,8 +115,8 @@ def run(args, scenario: Scenario, log) -> int:
                     if tx.packet is None:
                         continue
                     if tx.packet.sender != j or tx.packet.sent_step > k:
-                        b.reject("tx: packet header", f"packet of {tx.packet.sender} at "
-                                 f"{tx.packet.sent_step} on tx/{j} at step {k}")
+                        b.reject("spoofed", topics.TX.name, f"packet of {tx.packet.sender} "
+                                 f"at {tx.packet.sent_step} on tx/{j} at step {k}")
                         continue
                     channel.submit(k, tx.packet)
             mailbox.discard_before(k + 1)

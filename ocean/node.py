@@ -50,7 +50,9 @@ def run(args, scenario: Scenario, log) -> int:
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
     stop = node.Stopper(args.supervisor_pid)
-    current = {"step": args.start_step}
+    #: "step": the step being stepped; "opened": the newest step whose state is out (or
+    #: about to be: set just before it is published), the newest a command may answer.
+    current = {"step": args.start_step, "opened": args.start_step - 1}
     window = node.StepWindow(scenario, args.start_step)
     holds: set[int] = set()  # vehicles being restarted, that the clock waits for
     #: Steps the clock waits at for the supervisor's faults, and those it has carried out.
@@ -60,9 +62,15 @@ def run(args, scenario: Scenario, log) -> int:
 
         last_command: dict[int, int] = {}
 
-        def on_command(m, i) -> None:
-            last_command[i] = max(last_command.get(i, -1), m.step)
-            mailbox.put(topics.COMMAND, i, m.step, m.body.tau)
+        def on_command(m, i) -> str | None:
+            # a command answers its step's state: one for a step whose state is not out yet
+            # is pre-placed (issue 21), and the first valid one of a step is the vehicle's
+            if m.step > current["opened"]:
+                return "early"
+            cause = mailbox.offer(topics.COMMAND, i, m, m.body.tau)
+            if cause is None:
+                last_command[i] = max(last_command.get(i, -1), m.step)
+            return cause
 
         def announce_left(i: int, cause: str) -> None:
             if last_command.get(i) == scenario.steps - 1:
@@ -91,6 +99,8 @@ def run(args, scenario: Scenario, log) -> int:
                 with mailbox.cond:
                     done.add(m.body.value)
                     mailbox.cond.notify_all()
+            elif m.role == "supervisor" and m.body.action == "incarnation":
+                live.incarnation(m.body.text, m.body.target, m.body.value)
 
         def on_hold(parameters: str) -> bytes:
             i = node.query_id(parameters, ids)
@@ -193,6 +203,8 @@ def run(args, scenario: Scenario, log) -> int:
                             sorted(holds), node.START_TIMEOUT_S)
                 with mailbox.cond:
                     holds.clear()
+            with mailbox.cond:
+                current["opened"] = k
             b.publish(topics.CLOCK, None, k, codec.Clock(t_s=k * scenario.dt_s))
             node.report_health(b, k)
             states = {i: plant.measurement(i) for i in ids}
@@ -217,7 +229,8 @@ def run(args, scenario: Scenario, log) -> int:
                 commands = {i: on_time[i] if on_time[i] is not None
                             else mailbox.take(topics.COMMAND, i, k - 1) for i in ids}
                 time.sleep(max(0.0, tick_end - time.monotonic()))
-            mailbox.discard_before(k + 1)
+            # real time applies a late command in the next step: step k's stay welcome
+            mailbox.discard_before(k + 1 if args.realtime is None else k)
             late = tuple(i for i in silent if members.expected(i, k))
             if late:
                 log.warning("step %d: no command from %s before the deadline", k, list(late))

@@ -101,7 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--connect", help="use an existing Zenoh router at this endpoint")
     up.add_argument("--credentials", type=Path, metavar="DIR",
                     help="with --connect: that router's credentials folder (from "
-                         "'supervisor router'); without: log in to nobody")
+                         "'supervisor router'); without --connect: the logins the run's own "
+                         "router takes (kept as they are; by default it draws its own and "
+                         "keeps only the fault commands' once every process has its own)")
     up.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
                     help="with --connect to a tls/ endpoint: mutual TLS files")
     up.add_argument("--run", type=node.run_id_arg, metavar="ID",
@@ -157,9 +159,12 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
             sc = scenario.with_faults(sc, _faults_of(args.faults_from), str(args.faults_from))
     except scenario.ScenarioError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
-    if (args.credentials or args.tls) and not args.connect:
-        p.exit(2, f"{p.prog}: error: --credentials and --tls are for --connect (a run's own "
-                  f"router makes its own credentials)\n")
+    if args.tls and not args.connect:
+        p.exit(2, f"{p.prog}: error: --tls is for --connect (a run's own router listens on "
+                  f"loopback)\n")
+    if args.credentials is not None and not (args.credentials / access.DICTIONARY).is_file():
+        p.exit(2, f"{p.prog}: error: --credentials {args.credentials}: not a credentials "
+                  f"folder (no {access.DICTIONARY}; 'supervisor router' writes one)\n")
     if args.start and not args.connect:
         p.exit(2, f"{p.prog}: error: --start is for --connect (processes on other hosts "
                   f"need a router they can reach)\n")

@@ -51,6 +51,8 @@ class Child:
     log_path: Path
     expected_exit: bool = False
     stopped: bool = False
+    #: Whether its exit was told to the run (Fleet.announce_exits).
+    exit_told: bool = False
 
     @property
     def name(self) -> str:
@@ -79,6 +81,19 @@ class Fleet:
         self.realtime = realtime
         #: The run's credentials folder (uuvsim.access), or None (a router without login).
         self.credentials = credentials
+        #: Every child's login, read once (a run's own folder keeps only ``cli`` after start),
+        #: and the private folder of the files handed to children (one per start, removed by
+        #: the child once read: uuvsim.access.hand_over).
+        self.logins: dict[str, tuple[str, str]] = {}
+        self.handoff: Path | None = None
+        if credentials is not None:
+            names = [access.user(r, 0) for r in INFRASTRUCTURE] + [
+                access.user("vehicle", i) for i in scenario.follower_ids]
+            self.logins = {n: access.read(Path(credentials) / f"{n}.json") for n in names}
+            self.handoff = handoff_dir(run_id)
+        #: The Zenoh ids the supervisor drew for the sessions of its children (every start's):
+        #: on the run's own router, any other session but a fault command's is foreign.
+        self.zids: set[str] = set()
         self.tls = tls
         self.children: dict[str, Child] = {}
         self.retired: list[Child] = []
@@ -100,6 +115,9 @@ class Fleet:
         #: False).
         self.paused = paused
         self.resume_requested = False
+        #: Tells the run that (role, id)'s one process is now this PID (0: none; it exited),
+        #: so that no other token of its login counts as its liveliness (uuvsim.node.Liveness).
+        self.tell_incarnation: Callable[[str, int, int], None] | None = None
 
     # --- starting ----------------------------------------------------------------------------
 
@@ -125,12 +143,16 @@ class Fleet:
         return cmd
 
     def environment(self, role: str, ident: int | None) -> dict[str, str]:
-        """The child's environment: ours, with the path of its own credentials file."""
+        """The child's environment: ours, with the path of a credentials file written for this
+        start (its login and the Zenoh id it opens with), which the child removes once read."""
         env = dict(os.environ)
         env.pop(access.CREDENTIALS_ENV, None)
-        if self.credentials is not None:
-            name = access.user(role, 0 if ident is None else ident)
-            env[access.CREDENTIALS_ENV] = str(self.credentials / f"{name}.json")
+        if self.handoff is not None:
+            zid = access.new_zid()
+            with self.lock:
+                self.zids.add(zid)
+            login = self.logins[access.user(role, 0 if ident is None else ident)]
+            env[access.CREDENTIALS_ENV] = str(access.hand_over(self.handoff, login, zid))
         return env
 
     def spawn(self, role: str, ident: int | None, join: bool = False) -> Child:
@@ -145,10 +167,25 @@ class Fleet:
         with self.lock:
             old = self.children.get(child.name)
             if old is not None:
+                old.exit_told = True      # its successor's PID says it
                 self.retired.append(old)
             self.children[child.name] = child
         self.write_processes()
+        if self.tell_incarnation is not None:
+            self.tell_incarnation(child.role, child.ident, popen.pid)
         return child
+
+    def announce_exits(self) -> None:
+        """Tells the run of every child that has exited since the last call (and has no
+        successor yet): it has no process now, whatever tokens its login still holds."""
+        with self.lock:
+            gone = [c for c in self.children.values()
+                    if not c.exit_told and c.popen.poll() is not None]
+            for c in gone:
+                c.exit_told = True
+        if self.tell_incarnation is not None:
+            for c in gone:
+                self.tell_incarnation(c.role, c.ident, 0)
 
     def start_all(self, names: set[str] | None = None) -> None:
         """Starts every process of the run, or those of ``names`` (ocean, vehicle-3, ...)."""
@@ -349,6 +386,35 @@ def register(run_id: str, endpoint: str, out_dir: Path,
 def credentials_dir(run_id: str) -> Path:
     """Where a run's own router keeps its credentials: a private folder of the registry."""
     return registry_dir() / f"{run_id}.credentials"
+
+
+def handoff_dir(run_id: str) -> Path:
+    """The private folder of the credentials files a run's supervisor hands its children."""
+    path = registry_dir() / f"{run_id}.handoff"
+    path.mkdir(mode=0o700, exist_ok=True)
+    os.chmod(path, 0o700)
+    (path / OWNER).write_text(str(os.getpid()))
+    return path
+
+
+#: The file in a run's private folders that holds its supervisor's PID.
+OWNER = "owner.pid"
+
+
+def remove_stale_secrets() -> list[Path]:
+    """Removes the credentials and hand-over folders of runs whose supervisor is gone (killed
+    before it could clean up); returns them. A folder without an owner file is left alone."""
+    removed = []
+    for path in sorted(registry_dir().glob("*.credentials")) + sorted(
+            registry_dir().glob("*.handoff")):
+        try:
+            os.kill(int((path / OWNER).read_text()), 0)
+        except ProcessLookupError:
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+        except (OSError, ValueError):
+            continue
+    return removed
 
 
 def running() -> list[dict]:

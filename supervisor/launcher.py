@@ -25,7 +25,7 @@ from channel import core as channel_core
 from leader.path import ReferencePath
 from supervisor import inprocess
 from supervisor import summary as summary_mod
-from supervisor.fleet import Fleet, credentials_dir, register
+from supervisor.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
 from supervisor.recording import Recorder
 from supervisor.series import SeriesWriter
 from uuvsim import access, bus, codec, node, topics
@@ -33,11 +33,9 @@ from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")
 PROGRESS_EVERY_S = 2.0
-#: How often the supervisor lists the sessions on its router (s), and after how many looks in
-#: a row a session that is none of the run's processes is reported (a process's id comes with
-#: its first health report; a fault command's session lasts well under a second).
+#: How often the supervisor lists the sessions on its router (s); one that is none of the
+#: run's processes is reported at the first look (SessionWatch).
 SESSION_CHECK_S = 2.0
-FOREIGN_AFTER = 3
 
 
 @dataclass
@@ -53,10 +51,10 @@ class Collector:
     next_step: int = 0
     channel_totals: codec.ChannelTotals = field(default_factory=codec.ChannelTotals)
     in_flight: int = 0
-    rejected_by: dict[str, int] = field(default_factory=dict)
+    #: (role-id, session id) -> its health's rejected counts by cause (codec.REJECT_CAUSES),
+    #: so that a restarted vehicle's incarnations add up.
+    rejected_by: dict[tuple[str, str], tuple[int, ...]] = field(default_factory=dict)
     cpu_by: dict[str, float] = field(default_factory=dict)
-    #: Zenoh ids of the run's own sessions (every incarnation's, from health reports).
-    zids: set[str] = field(default_factory=set)
     #: Telemetry waiting for its step's plant message, and the silent set of drained steps: a
     #: step's telemetry counts only if the ocean applied that vehicle's command (a vehicle
     #: dropped for a hang may still publish the steps it was too late for).
@@ -66,32 +64,43 @@ class Collector:
     lockstep: bool = True
     #: Departures and joins announced by the ocean: (step, event, vehicle, cause).
     membership: list[tuple[int, str, int, str]] = field(default_factory=list)
-    own_rejected: int = 0
-    #: Step -> the vehicles whose telemetry of that step was taken: one per vehicle and step.
-    #: A second copy (a member's bug, or a process taken over: 50 copies used to count 50
-    #: broadcasts) is dropped and counted in ``duplicates``.
-    telemetry_seen: dict[int, set[int]] = field(default_factory=dict)
-    duplicates: int = 0
+    #: What the supervisor itself rejected, by cause (its bus's, and the telemetry below).
+    own_rejected: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(codec.REJECT_CAUSES, 0))
+    #: Step -> vehicle -> the digest of its telemetry taken for that step: one per vehicle and
+    #: step. A second copy (a member's bug, or a process taken over: 50 copies used to count
+    #: 50 broadcasts) is dropped as a ``duplicate`` or ``conflicting``.
+    telemetry_seen: dict[int, dict[int, bytes]] = field(default_factory=dict)
+    #: The newest step of the ocean's plant messages: telemetry stamped beyond it by more than
+    #: node.StepWindow's lead is ``early``, and not kept (memory stays bounded). Telemetry of
+    #: step k answers state k, out only after plant k - 1, but Zenoh orders each sender's
+    #: messages, not those of different senders: this process heard telemetry k before plant
+    #: k - 3 (its callbacks wait on its lock).
+    newest_plant: int = -1
 
     def __post_init__(self):
         self.path = ReferencePath(self.scenario.leader)
+        self.lead = node.StepWindow(self.scenario, 0).lead
 
     def on_plant(self, m: codec.Message, _i) -> None:
         with self.lock:
+            self.newest_plant = max(self.newest_plant, m.step)
             if m.step >= self.next_step:
                 self.plants[m.step] = m.body
 
-    def on_telemetry(self, m: codec.Message, i: int) -> None:
+    def on_telemetry(self, m: codec.Message, i: int) -> str | None:
         with self.lock:
-            seen = self.telemetry_seen.setdefault(m.step, set())
+            if m.step > self.newest_plant + self.lead:
+                return "early"
+            seen = self.telemetry_seen.setdefault(m.step, {})
             if i in seen:
-                self.duplicates += 1
-                return
-            seen.add(i)
+                return "duplicate" if seen[i] == m.digest else "conflicting"
+            seen[i] = m.digest
             if m.step in self.silent_at:
                 self._telemetry(m.step, i, m.body)
             elif m.step >= self.next_step:
                 self.pending.setdefault(m.step, []).append((i, m.body))
+        return None
 
     def _telemetry(self, k: int, i: int, t) -> None:
         if (self.lockstep and i in self.silent_at[k]) or i not in self.builder.broadcasts:
@@ -123,14 +132,17 @@ class Collector:
                 self.recorder.add_channel(m.step + 1, r.delivered, r.totals, r.in_flight,
                                           r.events)
 
-    def on_health(self, m: codec.Message, _i) -> None:
+    def on_health(self, m: codec.Message, _i) -> str | None:
         with self.lock:
             key = f"{m.role}-{m.id}"
-            self.rejected_by[key] = max(self.rejected_by.get(key, 0), m.body.rejected)
+            counts = m.body.rejected
+            if len(counts) != len(codec.REJECT_CAUSES):
+                return "malformed"
+            was = self.rejected_by.get((key, m.body.zid), counts)
+            self.rejected_by[(key, m.body.zid)] = tuple(map(max, was, counts))
             name = m.role if m.role != "vehicle" else key
             self.cpu_by[name] = max(self.cpu_by.get(name, 0.0), m.body.cpu_s)
-            if m.body.zid:
-                self.zids.add(m.body.zid)
+        return None
 
     def drain(self) -> None:
         """Adds every plant message that is next in step order."""
@@ -165,8 +177,11 @@ class Collector:
                 cause = topics.KILLED
             self.builder.add_membership(step, event, i, cause)
         self.builder.channel = channel_core.summary_section(self.channel_totals)
-        self.builder.rejected = (sum(self.rejected_by.values()) + self.own_rejected
-                                 + self.duplicates)
+        rejected = dict(self.own_rejected)
+        for counts in self.rejected_by.values():
+            for cause, n in zip(codec.REJECT_CAUSES, counts, strict=True):
+                rejected[cause] += n
+        self.builder.rejected = rejected
         self.builder.cpu_s = {**self.cpu_by, "supervisor": time.process_time()}
 
 
@@ -253,10 +268,14 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     topics.PAUSE_STEP until ``supervisor resume``.
     """
     start = time.perf_counter()
+    for path in remove_stale_secrets():
+        log.warning("removed %s, left by a supervisor that was killed", path)
     router = own_credentials = None
     if connect is None:
-        own_credentials = credentials = access.write(credentials_dir(run_id),
-                                                     access.users(scenario.follower_ids))
+        if credentials is None:
+            own_credentials = credentials = access.write(credentials_dir(run_id),
+                                                         access.users(scenario.follower_ids))
+            (credentials / OWNER).write_text(str(os.getpid()))
         router, endpoint = bus.open_router(credentials=credentials,
                                            acl=access.acl(run_id, scenario.follower_ids),
                                            lease_ms=node.lease_for(deadline_s))
@@ -288,10 +307,22 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             b.queryable(topics.SUPERVISOR_QUERY, fleet.answer)
             fleet.before_restart = lambda i, if_dropped: _hold_clock(b, i, if_dropped)
             fleet.hold_for_fault = lambda at: _hold_for_fault(b, at)
+            fleet.tell_incarnation = lambda role, i, pid: b.publish(
+                topics.CONTROL, None, collector.next_step,
+                codec.Control(action="incarnation", target=i, value=pid, text=role))
             b.declare_alive()
+            if own_credentials is not None:
+                # the router, this session and the fleet have read what they need: a child
+                # taken over later finds only the fault commands' login (and its own is gone)
+                for path in own_credentials.iterdir():
+                    if path.name not in (f"{access.CLI}.json", OWNER):
+                        path.unlink()
             fleet.start_all(only)
             registration = register(run_id, endpoint, out_dir, credentials)
-            sessions = SessionWatch(router, collector, str(b.session.zid()))
+            cli_login = None if credentials is None else access.read(
+                credentials / f"{access.CLI}.json")
+            sessions = SessionWatch(router, fleet, str(b.session.zid()),
+                                    None if cli_login is None else cli_login[1])
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
                      len(fleet.children), out_dir)
             if paused:
@@ -299,6 +330,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                             "resume --run %s'", topics.PAUSE_STEP, run_id)
             while not stop.is_set():
                 collector.drain()
+                fleet.announce_exits()
                 sessions.check()
                 fleet.progress_step = collector.next_step
                 progress.show(collector.next_step, collector.builder.broadcasts,
@@ -344,7 +376,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 collector.drain()
                 time.sleep(0.05)
             fleet.end()
-            collector.own_rejected = b.rejected
+            for cause, n in b.rejected_by.items():
+                collector.own_rejected[cause] += n
             collector.builder.foreign_sessions = len(sessions.reported)
             for step, action, target, source, _ in fleet.done:
                 collector.builder.add_fault(step, action, target, source)
@@ -363,6 +396,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             router.close()
         if own_credentials is not None:
             shutil.rmtree(own_credentials, ignore_errors=True)
+        if fleet.handoff is not None:
+            shutil.rmtree(fleet.handoff, ignore_errors=True)
         if registration is not None:
             registration.unlink(missing_ok=True)
     if status == 0 and collector.next_step < scenario.steps:
@@ -372,30 +407,34 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
 
 
 class SessionWatch:
-    """Reports sessions on the run's own router that are none of the run's processes: someone
-    logged in with a process's credentials (Zenoh's access control drops what they may not say
-    without telling anyone; this at least says that they are there)."""
+    """Reports sessions on the run's own router that are none of the run's processes, from the
+    first look: someone logged in with a process's credentials (Zenoh's access control drops
+    what they may not say without telling anyone; this at least says that they are there).
+    The run's own are known by the ids the supervisor drew for its children (Fleet.zids), its
+    own, and those that prove the ``cli`` password (a fault command's: access.cli_zid), never
+    by what a session says of itself."""
 
-    def __init__(self, router, collector: Collector, own_zid: str):
-        self.router, self.collector, self.own = router, collector, own_zid
-        self.seen: dict[str, int] = {}
+    def __init__(self, router, fleet: Fleet, own_zid: str, cli_password: str | None):
+        self.router, self.fleet, self.own = router, fleet, own_zid
+        self.cli_password = cli_password
         self.reported: list[str] = []
-        self.next_check = time.monotonic() + SESSION_CHECK_S
+        self.next_check = time.monotonic()
+
+    def _known(self, zid: str) -> bool:
+        with self.fleet.lock:
+            if zid == self.own or zid in self.fleet.zids:
+                return True
+        return self.cli_password is not None and access.is_cli_zid(zid, self.cli_password)
 
     def check(self) -> None:
         if self.router is None or time.monotonic() < self.next_check:
             return
         self.next_check = time.monotonic() + SESSION_CHECK_S
-        with self.collector.lock:
-            known = self.collector.zids | {self.own}
-        unknown = bus.router_sessions(self.router) - known
-        self.seen = {z: self.seen.get(z, 0) + 1 for z in unknown}
-        for zid, looks in self.seen.items():
-            if looks >= FOREIGN_AFTER and zid not in self.reported:
+        for zid in sorted(bus.router_sessions(self.router)):
+            if zid not in self.reported and not self._known(zid):
                 self.reported.append(zid)
-                log.warning("a session that is none of this run's processes has been on its "
-                            "router for %.0f s (zenoh id %s): someone holds this run's "
-                            "credentials", looks * SESSION_CHECK_S, zid)
+                log.warning("a session that is none of this run's processes is on its router "
+                            "(zenoh id %s): someone holds this run's credentials", zid)
 
 
 def _hold_clock(b: bus.Bus, i: int, if_dropped: bool) -> None:

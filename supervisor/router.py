@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -31,9 +32,23 @@ def add_parser(sub) -> None:
                    help="whose followers may log in (default sim2: ids 1-6)")
     r.add_argument("--tls", nargs=3, type=Path, metavar=("CERT", "KEY", "CA"),
                    help="mutual TLS: this router's certificate and key, and the CA")
+    r.add_argument("--allow-plain", action="store_true",
+                   help="let a plain tcp/ endpoint listen beyond loopback (its traffic, "
+                        "logins included, crosses the network unencrypted: use tls/)")
     r.add_argument("--deadline", type=float, default=node.DEFAULT_DEADLINE_S,
                    help="the deadline of the runs it serves (s): a client that does not answer "
                         "for twice as long loses its session (default 5)")
+
+
+#: Hosts of a listen endpoint that keep its traffic on the machine.
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+
+
+def plain_beyond_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` is a plain (not TLS) one that listens beyond loopback."""
+    proto, _, address = endpoint.partition("/")
+    host = address.rsplit(":", 1)[0]
+    return proto != "tls" and host not in LOOPBACK_HOSTS
 
 
 def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
@@ -41,9 +56,17 @@ def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         ids = scenario.load(args.scenario).follower_ids
     except scenario.ScenarioError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
+    if plain_beyond_loopback(args.listen):
+        if not args.allow_plain:
+            p.exit(2, f"{p.prog}: error: --listen {args.listen}: a plain endpoint beyond "
+                      f"loopback sends every login and message in clear; use tls/ with --tls, "
+                      f"or give --allow-plain on a network you trust\n")
+        print(f"warning: {args.listen} listens beyond loopback without TLS (--allow-plain)",
+              file=sys.stderr, flush=True)
     folder = args.credentials
     if (folder / access.DICTIONARY).is_file():
-        missing = [u for u in access.users(ids) if not (folder / f"{u}.json").is_file()]
+        missing = [u for u in access.users(ids, linked=True)
+                   if not (folder / f"{u}.json").is_file()]
         if missing:
             p.exit(2, f"{p.prog}: error: --credentials {folder}: no file for {missing} "
                       f"(written for another scenario's fleet?)\n")
@@ -51,11 +74,13 @@ def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
         p.exit(2, f"{p.prog}: error: --credentials {folder}: not empty and not a credentials "
                   f"folder\n")
     else:
-        access.write(folder, access.users(ids))
+        access.write(folder, access.users(ids, linked=True))
     tls = bus.Tls(*args.tls) if args.tls else None
-    linked = access.known_routers(folder) if args.connect else []
+    # a router of its own: others may link to it (as access.ROUTER), so it grants that user
+    peers = access.known_routers(folder) if args.connect else []
     try:
-        session, endpoint = bus.open_router(args.listen, folder, access.acl("*", ids, linked),
+        session, endpoint = bus.open_router(args.listen, folder,
+                                            access.acl("*", ids, peers, linked=True),
                                             args.connect, tls, node.lease_for(args.deadline))
     except ValueError as err:
         p.exit(2, f"{p.prog}: error: {err}\n")

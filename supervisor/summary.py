@@ -19,7 +19,7 @@ import numpy as np
 
 from channel.core import summary_section
 from uuvsim import model
-from uuvsim.codec import OUTCOME_FIELDS, OUTCOMES, ChannelTotals
+from uuvsim.codec import OUTCOME_FIELDS, OUTCOMES, REJECT_CAUSES, ChannelTotals
 from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
@@ -66,7 +66,8 @@ class SummaryBuilder:
         #: Per follower: every departure and join, {"step", "t_s", "event", "cause"}.
         self.membership: dict[int, list[dict]] = {i: [] for i in self.ids}
         self.channel = summary_section(ChannelTotals())
-        self.rejected = 0
+        #: Messages the run's processes dropped, by cause (codec.REJECT_CAUSES).
+        self.rejected: dict[str, int] = dict.fromkeys(REJECT_CAUSES, 0)
         #: Sessions seen on the run's own router that were none of its processes.
         self.foreign_sessions = 0
         #: CPU seconds used, per process ("ocean", "vehicle-1", ..., "supervisor"; a restarted
@@ -182,7 +183,7 @@ class SummaryBuilder:
             "realtime_factor": round(sim_time / wall_time_s, 3) if wall_time_s > 0 else None,
             "followers": followers,
             "channel": dict(self.channel),
-            "rejected_messages": self.rejected,
+            "rejected_messages": {"total": sum(self.rejected.values()), **self.rejected},
             "foreign_sessions": self.foreign_sessions,
             "faults": sorted(self.faults, key=lambda f: f["step"]),
             "ocean": self._ocean(),
@@ -216,6 +217,12 @@ def channel_text(ch: dict) -> str:
         text += (f"; delay mean {ch['mean_delay_steps']:.2f} max {ch['max_delay_steps']} "
                  f"steps, {ch['mean_packet_bytes']:.0f} B per packet")
     return text
+
+
+def rejected_text(rejected: dict) -> str:
+    """``53 (duplicate 50, early 3)``: the total and every cause that is not 0."""
+    causes = ", ".join(f"{c} {n}" for c, n in rejected.items() if c != "total" and n)
+    return f"{rejected['total']}" + (f" ({causes})" if causes else "")
 
 
 def _foreign(summary: dict) -> str:
@@ -264,7 +271,7 @@ def table(summary: dict) -> str:
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)
                        for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
     lines.append(f"channel: {channel_text(summary['channel'])}; rejected messages "
-                 f"{summary['rejected_messages']}"
+                 f"{rejected_text(summary['rejected_messages'])}"
                  f"{_foreign(summary)}; "
                  f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s "
                  f"(x{summary['realtime_factor']} real time)")

@@ -10,7 +10,9 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
+from supervisor import router as router_cmd
 from uuvsim import bus, codec, topics
 
 
@@ -127,6 +129,38 @@ def test_spoofed_and_malformed_messages_are_counted_and_dropped(router):
         time.sleep(0.5)
     assert got == [(3, 3)]
     assert rx.rejected == 4
+    assert rx.rejected_by["spoofed"] == 2 and rx.rejected_by["malformed"] == 2
+
+
+def test_a_leaders_key_carries_only_the_leader():
+    """The role is the key's (the router authenticated it), never the envelope's alone."""
+    packet = codec.Tx(packet=None)
+    ok = codec.decode(codec.encode("leader", 0, 3, packet))
+    topics.check(topics.TX, 0, ok)
+    for role, ident, key_id in (("vehicle", 0, 0), ("leader", 2, 2)):
+        with pytest.raises(codec.CodecError, match="spoofed"):
+            topics.check(topics.TX, key_id, codec.decode(codec.encode(role, ident, 3, packet)))
+
+
+def _message(step: int, tau: float = 0.0) -> codec.Message:
+    return codec.decode(codec.encode("vehicle", 1, step, codec.Command(tau=np.full(5, tau))))
+
+
+def test_the_mailbox_takes_the_first_valid_message_of_a_sender_and_step():
+    box = bus.Mailbox()
+    assert box.offer(topics.COMMAND, 1, _message(4)) is None
+    assert box.offer(topics.COMMAND, 1, _message(4)) == "duplicate"
+    assert box.offer(topics.COMMAND, 1, _message(4, 9.0)) == "conflicting"
+    assert box.offer(topics.COMMAND, 2, _message(4, 9.0)) is None     # another sender
+    assert box.take(topics.COMMAND, 1, 4).tau[0] == 0.0                 # the first one
+    # taken, and still not replaced until the step is discarded
+    assert box.offer(topics.COMMAND, 1, _message(4, 9.0)) == "conflicting"
+    box.discard_before(5)
+    assert box.offer(topics.COMMAND, 1, _message(4)) == "stale"
+    assert not box.has(topics.COMMAND, 1, 4)
+    box.accept_late(topics.COMMAND)        # real time takes a late one in the next step
+    assert box.offer(topics.COMMAND, 1, _message(4)) is None
+    assert box.offer(topics.COMMAND, 1, _message(4)) == "duplicate"
 
 
 def test_nothing_listens_beyond_loopback(router):
@@ -162,3 +196,72 @@ def test_liveness_counts_a_replayed_token_once_and_waits_for_a_reset_session():
     started = time.monotonic()
     assert live.gone([("ocean", 0), ("channel", 0)], grace_s=0.2) == [("ocean", 0)]
     assert time.monotonic() - started >= 0.2
+
+
+def _certificates(folder, san: str) -> bus.Tls:
+    """A test CA and a node certificate for ``san`` (e.g. ``IP:127.0.0.1``), by openssl."""
+    folder.mkdir(exist_ok=True)
+
+    def openssl(*args):
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True)
+    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj",
+            "/CN=uuvf-test-ca", "-keyout", "ca.key", "-out", "ca.pem")
+    openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=uuvf-node", "-keyout",
+            "node.key", "-out", "node.csr")
+    (folder / "ext.cnf").write_text(f"subjectAltName={san}\n")
+    openssl("x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+            "-CAcreateserial", "-days", "2", "-extfile", "ext.cnf", "-out", "node.pem")
+    return bus.Tls(folder / "node.pem", folder / "node.key", folder / "ca.pem")
+
+
+def test_tls_checks_the_host_name(tmp_path):
+    """Issue 21: TLS skipped the host-name check, so any certificate of the CA would do for
+    any host. A client now connects only to a router whose certificate names the host it
+    dials (here 127.0.0.1)."""
+    right = _certificates(tmp_path / "right", "IP:127.0.0.1")
+    wrong = _certificates(tmp_path / "wrong", "DNS:elsewhere.example")
+    for tls, ok in ((right, True), (wrong, False)):
+        router, endpoint = bus.open_router("tls/127.0.0.1:0", tls=tls)
+        try:
+            c = bus.config("client", connect=[endpoint], tls=tls)
+            c.insert_json5("connect/timeout_ms", "3000")
+            if ok:
+                zenoh.open(c).close()
+            else:
+                with pytest.raises(zenoh.ZError):
+                    zenoh.open(c)
+        finally:
+            router.close()
+
+
+def test_a_plain_listener_beyond_loopback_needs_allow_plain(tmp_path):
+    assert router_cmd.plain_beyond_loopback("tcp/10.0.0.1:7447")
+    assert not router_cmd.plain_beyond_loopback("tcp/127.0.0.1:7447")
+    assert not router_cmd.plain_beyond_loopback("tls/10.0.0.1:7447")
+    done = subprocess.run([sys.executable, "-m", "supervisor", "router", "--listen",
+                           "tcp/10.0.0.1:7447", "--credentials", str(tmp_path / "c")],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "--allow-plain" in done.stderr
+    assert not (tmp_path / "c").exists()       # refused before anything was written
+
+
+def test_an_oversize_message_is_dropped_at_the_router_and_stalls_nobody(router):
+    """Zenoh fragments a message above about 48 KB, and a fragmented one sent with BLOCK
+    stalled the receiving client's link (the message after it never came; the router closed
+    the link 5 s later). The run's router drops one bigger than the codec's limit at its door:
+    the next message arrives, and honest senders cannot make one (encode refuses)."""
+    got = []
+    with bus.Bus(router, "big", "vehicle", 1) as rx, bus.Bus(router, "big", "ocean", 0) as tx:
+        rx.session.declare_subscriber(rx.keys.key(topics.STATE, 1),
+                                      lambda s: got.append(len(s.payload.to_bytes())))
+        time.sleep(0.5)
+        key = tx.keys.key(topics.STATE, 1)
+        for payload in (b"\x00" * (4 * codec.MAX_MESSAGE_BYTES), b"after"):
+            tx.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not got:
+            time.sleep(0.05)
+    assert got == [len(b"after")]
+    with pytest.raises(ValueError, match="exceeds the limit"):
+        codec.encode("channel", 1, 0, codec.Inbox(packets=tuple(
+            codec.Packet(0, 0, 1, np.zeros((16, 5)), np.zeros((15, 5))) for _ in range(40))))

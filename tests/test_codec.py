@@ -35,7 +35,7 @@ EXAMPLES = [
                         in_flight=3, delivered=(codec.Delivery(0, 1, 3),),
                         events=(codec.LinkEvent(0, 1, 4, "delivered", 3, 12.5, 61.0),
                                 codec.LinkEvent(2, 3, 4, "lost", 0))),
-    codec.Health(rejected=4),
+    codec.Health(rejected=(4, 0, 0, 1, 0, 0, 0)),
     codec.Control(action="kill", target=3, value=0, text=""),
 ]
 

@@ -203,7 +203,7 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
              "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), (),
                                        ()),
              "channel": codec.ChannelReport(codec.ChannelTotals(), 0, ()),
-             "health": codec.Health(0),
+             "health": codec.Health((0,) * len(codec.REJECT_CAUSES)),
              "control": codec.Control("join", 2, 0, "")}[stream.name]
     raw = codec.encode(role, envelope_id, 5, valid)
     table = msgpack.unpackb(raw)
@@ -217,19 +217,36 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
     else:
         stranger = next(r for r in codec.ROLES if r not in stream.roles)
         spoofed = codec.encode(stranger, 0, 5, valid)      # a role this stream is not for
-    oversize = b"\x00" * (codec.MAX_MESSAGE_BYTES + 10)
+    # above the codec's limit, below a fragment (test_bus: a bigger one the router drops)
+    oversize = b"\x00" * (codec.MAX_MESSAGE_BYTES + 1000)
     return [rng.bytes(64), oversize, non_finite, wrong_version, spoofed]
 
 
+def _sender(stream: topics.Stream, ident: int | None) -> tuple[str, int]:
+    """The (role, id) whose login the router lets put on ``stream``'s key for ``ident``."""
+    if stream is topics.CONTROL:
+        return "supervisor", 0
+    if stream is topics.HEALTH:
+        return "vehicle", 1
+    role = topics.sender_role(stream, ident) or stream.roles[0]
+    return role, ident if role == "vehicle" else 0
+
+
 def _fuzz(endpoint: str, run: str, ids, credentials: Path) -> int:
-    """Garbage on every stream, sent with the credentials of a linked router (which may put
-    everything, so that the garbage reaches the receivers' own checks)."""
+    """Garbage on every stream, each key's sent with the login of the process that may put it
+    there (so that the garbage passes the router and reaches the receivers' own checks)."""
+    by_login: dict[tuple[str, int], list] = {}
+    for stream in topics.STREAMS:
+        for ident in (ids if stream.per_id else [None]):
+            by_login.setdefault(_sender(stream, ident), []).append((stream, ident))
     sent = 0
-    # the bus's own role and id are not used: it only puts raw bytes (and declares no token)
-    with bus.Bus(endpoint, run, "supervisor", 99, credentials / f"{access.ROUTER}.json") as b:
-        for stream in topics.STREAMS:
-            for ident in (ids if stream.per_id else [None]):
-                key = b.keys.key(stream, ident, ("vehicle", 1) if stream.by_sender else None)
+    for (role, sender_id), keys in by_login.items():
+        login = credentials / f"{access.user(role, sender_id)}.json"
+        # the bus's own role and id are not used: it only puts raw bytes (no token)
+        with bus.Bus(endpoint, run, "supervisor", 99, login) as b:
+            for stream, ident in keys:
+                key = b.keys.key(stream, ident,
+                                 (role, sender_id) if stream.by_sender else None)
                 for payload in _garbage(stream, ident):
                     # BLOCK: with the default DROP a loaded machine may lose some of them.
                     b.session.put(key, payload,
@@ -242,10 +259,15 @@ def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smok
                                                     smoke_summary):
     clean = smoke_summary
     out = tmp_path / "fuzz"
-    p = supervisors.start(out, "--scenario", "smoke")
-    _wait_step(out, 40)
+    creds = access.write(tmp_path / "credentials", access.users(smoke.follower_ids))
+    p = supervisors.start(out, "--scenario", "smoke", "--paused", "--credentials", str(creds))
+    _wait_step(out, topics.PAUSE_STEP)
     info = json.loads((out / "processes.json").read_text())
-    sent = _fuzz(info["endpoint"], info["run"], smoke.follower_ids, Path(info["credentials"]))
+    sent = _fuzz(info["endpoint"], info["run"], smoke.follower_ids, creds)
+    time.sleep(0.5)
+    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run",
+                              info["run"]], capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0, resumed.stderr
     status, err = _finish(p)
     assert status == 0, err[-2000:]
     s = _summary(out)
@@ -254,7 +276,8 @@ def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smok
     # the ocean and the supervisor
     assert sent == 100
     extra_clock, extra_control = 1 + len(smoke.follower_ids), 2
-    assert s["rejected_messages"] == sent + 5 * (extra_clock + extra_control)
+    assert s["rejected_messages"]["total"] == sent + 5 * (extra_clock + extra_control), (
+        s["rejected_messages"])
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]
 

@@ -108,7 +108,7 @@ def test_two_runs_at_once_do_not_see_each_other(tmp_path, supervisors):
         assert ref.returncode == 0
         a = json.loads((tmp_path / f"seed{seed}" / "summary.json").read_text())
         b = json.loads((ref_out / "summary.json").read_text())
-        assert a["rejected_messages"] == 0
+        assert a["rejected_messages"]["total"] == 0
         assert a["trajectory_sha256"] == b["trajectory_sha256"]
         assert a["followers"] == b["followers"]
 

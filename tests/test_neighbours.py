@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from uuvsim import model
+from supervisor import inprocess
+from uuvsim import model, scenario
 from uuvsim.codec import Packet
-from vehicle.neighbours import NeighbourTable, shifted
+from vehicle.neighbours import NeighbourTable, operating_area, shifted
 
 
 def _straight_packet(sent_step, n=15, speed=0.5, dt=0.2):
@@ -79,6 +80,21 @@ def test_a_packet_the_protocol_cannot_produce_is_dropped_and_counted(bad):
     assert table.newest[2].sent_step == 5                    # what it had
     eta, nu = shifted(table.newest[2], 10, 15, 0.2)          # still usable
     assert eta.shape == (16, 5)
+
+
+def test_poses_outside_the_operating_area_are_dropped_and_every_honest_one_is_inside():
+    """Issue 21: a member's plausible-looking lie (finite, slow) far away is dropped; the
+    area is the one the scenario implies, so every pose of an honest run is inside it."""
+    sc = scenario.load("smoke")
+    area = operating_area(sc)
+    table = NeighbourTable((2,), 5, 15, 5, NU_MAX, area)
+    honest = _straight_packet(5)
+    assert table.check(honest, 10) is None
+    far = Packet(2, 7, 5, np.tile([area[1][0] + 1.0, 0.0, 0.0, 0.0, 0.0], (16, 1)),
+                 np.zeros((15, 5)))
+    assert table.check(far, 10) == "poses outside the operating area"
+    run = inprocess.run(scenario.with_overrides(sc, duration_s=20.0))
+    assert run["rejected_messages"]["implausible"] == 0
 
 
 def test_freshness_is_interval_plus_t_max():

@@ -4,6 +4,7 @@ package."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -17,7 +18,7 @@ import pytest
 import zenoh
 
 from supervisor import inprocess
-from supervisor.launcher import FOREIGN_AFTER, SESSION_CHECK_S
+from supervisor.launcher import SESSION_CHECK_S
 from tests.conftest import pid_alive, wait_step
 from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME
@@ -93,13 +94,13 @@ def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors
     run would otherwise be over before the last forgery is put."""
     clean = inprocess.run(scenario.load("smoke"))
     out = tmp_path / "attacked"
-    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused")
+    creds = _logins(tmp_path / "credentials")
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused",
+                          "--credentials", str(creds))
     now = wait_step(out, topics.PAUSE_STEP)
     info = json.loads((out / "processes.json").read_text())
-    creds, run = Path(info["credentials"]), info["run"]
+    run = info["run"]
     keys = topics.Keys(run)
-    assert (creds.stat().st_mode & 0o777) == 0o700
-    assert (creds / "ocean.json").stat().st_mode & 0o777 == 0o600
     cmdlines = " ".join(Path(f"/proc/{pid}/cmdline").read_text()
                         for pid in info["children"].values())
     for user in access.users([int(i) for i in clean["followers"]]):   # no secret on a
@@ -138,24 +139,90 @@ def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors
     s = _summary(out)
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]
-    assert s["rejected_messages"] == bad == 2          # the forgeries never arrived
+    assert s["rejected_messages"]["total"] == bad == 2          # the forgeries never arrived
     assert "fell behind" not in (out / "vehicle-1.log").read_text()
-    assert not creds.exists()                          # the run's credentials are gone with it
+    assert sorted(p.name for p in creds.iterdir()) == sorted(   # a user's own are kept
+        [access.DICTIONARY, *(f"{u}.json" for u in access.users(_smoke_ids()))])
+
+
+def test_a_runs_own_logins_are_gone_once_its_processes_have_theirs(tmp_path, supervisors):
+    """Issue 21, item 4: one folder held every login, so a child taken over could read the
+    ocean's and the router's. Now the run's own folder keeps only the fault commands' login
+    once the run is going (private: 0700 and 0600), each child's file for its start is gone
+    once it has read it, and everything is gone with the run."""
+    out = tmp_path / "own"
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused")
+    wait_step(out, topics.PAUSE_STEP)
+    info = json.loads((out / "processes.json").read_text())
+    creds = Path(info["credentials"])
+    assert (creds.stat().st_mode & 0o777) == 0o700
+    assert sorted(p.name for p in creds.iterdir()) == [f"{access.CLI}.json", "owner.pid"]
+    assert (creds / f"{access.CLI}.json").stat().st_mode & 0o777 == 0o600
+    handoff = creds.with_suffix(".handoff")
+    assert [p.name for p in handoff.iterdir()] == ["owner.pid"]     # every child took its own
+    for pid in info["children"].values():
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        handed = [e for e in environ if e.startswith(access.CREDENTIALS_ENV.encode() + b"=")]
+        assert handed and not Path(handed[0].split(b"=", 1)[1].decode()).exists()
+    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run",
+                              info["run"]], capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0, resumed.stderr
+    status, err = _finish(p)
+    assert status == 0, err[-2000:]
+    assert not creds.exists() and not handoff.exists()
+    assert _summary(out)["foreign_sessions"] == 0       # the resume command's is known
+
+
+def test_the_secrets_of_a_killed_supervisor_are_removed_by_the_next_up(tmp_path, supervisors):
+    out = tmp_path / "killed"
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused")
+    wait_step(out, topics.PAUSE_STEP)
+    info = json.loads((out / "processes.json").read_text())
+    creds = Path(info["credentials"])
+    p.kill()
+    p.wait(timeout=30)
+    for pid in info["children"].values():       # its children follow it (they poll it)
+        _wait_gone(pid)
+    assert creds.exists()
+    again = subprocess.run([sys.executable, "-m", "supervisor", "up", "--scenario", "smoke",
+                            "--duration", "1", "--no-record", "--out", str(tmp_path / "next")],
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert not creds.exists() and not creds.with_suffix(".handoff").exists()
+    assert f"removed {creds}" in again.stderr
+
+
+def _wait_gone(pid: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"process {pid} outlived its supervisor")
 
 
 def test_someone_holding_the_credentials_is_reported(tmp_path, supervisors):
     """A session with a process's credentials that is none of the run's processes is logged
     and counted. In real time (60 s of smoke at x5: 12 s of wall time, whatever the machine's
-    speed), so that the run outlasts the watch's three looks."""
+    speed), so that the run outlasts the watch's looks."""
     out = tmp_path / "watched"
+    creds = _logins(tmp_path / "credentials")
     p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--realtime", "--speed",
-                          "5")
+                          "5", "--credentials", str(creds))
     wait_step(out, 1)
     info = json.loads((out / "processes.json").read_text())
-    creds = Path(info["credentials"])
+    keys = topics.Keys(info["run"])
+    # issue 21, row 6: a session that says it is one of the run's (a health report with its
+    # own Zenoh id) was never reported, nor one shorter than three looks: now both are, at
+    # the first look
     intruder = _outsider(info["endpoint"], access.read(creds / "vehicle-2.json"))
     try:
-        time.sleep((FOREIGN_AFTER + 1) * SESSION_CHECK_S)
+        intruder.put(keys.key(topics.HEALTH, None, ("vehicle", 2)), codec.encode(
+            "vehicle", 2, 0, codec.Health((0,) * len(codec.REJECT_CAUSES),
+                                          zid=str(intruder.zid()))))
+        time.sleep(1.5 * SESSION_CHECK_S)
     finally:
         intruder.close()
     status, err = _finish(p)
@@ -211,46 +278,85 @@ def test_a_process_without_its_credentials_says_so(tmp_path, processes):
     assert done.returncode == 2 and "nope.json: cannot be used" in done.stderr
 
 
+def _logins(folder: Path) -> Path:
+    """A credentials folder for smoke's fleet that the test keeps (``up --credentials``): the
+    logins a member taken over would hold. A run's own folder keeps none but the fault
+    commands' once its processes have theirs."""
+    return access.write(folder, access.users(_smoke_ids()))
+
+
+def _smoke_ids() -> tuple[int, ...]:
+    return scenario.load("smoke").follower_ids
+
+
 def _attack_held_run(supervisors, out: Path, user: str, attack, *up_args: str) -> dict:
     """Starts smoke through the processes held at its first step (--paused), lets ``attack(
     session, keys)`` act with ``user``'s own login, resumes the run and returns its summary
     (the run must end with exit 0). Held, so that where an attack lands does not depend on
     the machine's speed."""
-    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused", *up_args)
+    creds = _logins(out.parent / f"{out.name}-credentials")
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused",
+                          "--credentials", str(creds), *up_args)
     wait_step(out, topics.PAUSE_STEP)
     info = json.loads((out / "processes.json").read_text())
-    creds, run = Path(info["credentials"]), info["run"]
+    run = info["run"]
     s = _outsider(info["endpoint"], access.read(creds / f"{user}.json"))
     try:
-        attack(s, topics.Keys(run))
+        kept = attack(s, topics.Keys(run))    # e.g. a subscriber that acts during the run
         time.sleep(0.5)
+        resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
+                                 capture_output=True, text=True, timeout=60)
+        assert resumed.returncode == 0, resumed.stderr
+        status, err = _finish(p)
+        del kept
     finally:
         s.close()
-    resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run", run],
-                             capture_output=True, text=True, timeout=60)
-    assert resumed.returncode == 0, resumed.stderr
-    status, err = _finish(p)
     assert status == 0, err[-2000:]
     return _summary(out)
 
 
+def _same_run(got: dict, clean: dict) -> None:
+    """The attacked run's trajectory is the clean one's, bit for bit; where it is not, what
+    each follower went through says why (a deadline missed, a departure)."""
+    fields = ("deadline_misses", "silent_steps", "restarts", "membership", "broadcasts",
+              "final_error_m")
+    assert got["trajectory_sha256"] == clean["trajectory_sha256"], {
+        i: {f: (got["followers"][i].get(f), c.get(f)) for f in fields}
+        for i, c in clean["followers"].items()}
+
+
 def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
     """Issue 21, row 1: vehicle 1's own login puts cmd/1 with 1e4 N of surge (finite, 30 times
-    tau_max) for the next steps, ahead of the real ones, while the run is held at its first
-    step. The ocean integrates a command as soon as it is in, so it flies the forged ones; it
-    used to die of an overflow there. The thrusters now saturate at tau_max: the run ends
-    normally and the clamped commands are counted, for vehicle 1 only."""
+    tau_max); the ocean used to die of an overflow. Put ahead of the real ones (while the run
+    is held), they are ``early`` now: no command exists before its state. So the attacker
+    answers each state the moment it is out, racing vehicle 1, whose solve takes
+    milliseconds (steps 2-40): the ocean takes the first one of a step at once. The
+    thrusters saturate at tau_max: the run ends normally, the clamped commands are counted
+    for vehicle 1 only, and every loser of a race (the forged one or the real one) is
+    rejected as ``conflicting`` (or ``stale``, once the step is over)."""
+    sent: set[int] = set()
+
+    def forge(step):
+        return codec.encode("vehicle", 1, step, codec.Command(
+            tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0])))
 
     def attack(s, keys):
-        for step in range(topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 4):
-            s.put(keys.key(topics.COMMAND, 1), codec.encode(
-                "vehicle", 1, step, codec.Command(tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
-                congestion_control=zenoh.CongestionControl.BLOCK)
+        for step in (topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 2):       # pre-placed
+            s.put(keys.key(topics.COMMAND, 1), forge(step),
+                  congestion_control=zenoh.CongestionControl.BLOCK)
+        return _answer(s, keys, keys.key(topics.STATE, 1), topics.COMMAND, 1, forge, sent)
 
-    f = _attack_held_run(supervisors, tmp_path / "absurd", "vehicle-1", attack,
-                         "--duration", "20")["followers"]
+    got = _attack_held_run(supervisors, tmp_path / "absurd", "vehicle-1", attack,
+                           "--duration", "10")
+    f = got["followers"]
+    assert len(sent) >= 10                  # the attacker heard the states it answered
     assert f["1"]["clamped_commands"] >= 1
     assert f["2"]["clamped_commands"] == f["3"]["clamped_commands"] == 0
+    rejected = got["rejected_messages"]
+    assert rejected["early"] == 2
+    # per answered step the loser of the race, the forged one or the real one: conflicting,
+    # or stale once the step is over
+    assert rejected["conflicting"] + rejected["stale"] == len(sent), (rejected, len(sent))
 
 
 def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
@@ -269,7 +375,7 @@ def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
 
     got = _attack_held_run(supervisors, tmp_path / "join", "vehicle-1", attack,
                            "--duration", "10")
-    assert got["trajectory_sha256"] == clean["trajectory_sha256"]
+    _same_run(got, clean)
     assert got["followers"]["2"]["silent_steps"] == 0
     assert got["followers"]["2"]["membership"] == clean["followers"]["2"]["membership"]
 
@@ -291,7 +397,164 @@ def test_a_members_copies_of_its_telemetry_count_once(tmp_path, supervisors):
 
     got = _attack_held_run(supervisors, tmp_path / "copies", "vehicle-1", attack,
                            "--duration", "10")
-    assert got["trajectory_sha256"] == clean["trajectory_sha256"]
+    _same_run(got, clean)
     for i, f in clean["followers"].items():
         assert got["followers"][i]["broadcasts"] == f["broadcasts"], i
-    assert got["rejected_messages"] >= 50
+    rejected = got["rejected_messages"]
+    assert rejected["conflicting"] + rejected["duplicate"] == 50
+
+
+#: The steps the attacks that answer messages act on: well inside a 10 s smoke run (50 steps),
+#: so that every forgery arrives while its receiver is still there.
+ATTACKED_STEPS = range(2, 41)
+
+
+def _answer(s, keys, heard, stream, ident: int, forge, sent: set[int]):
+    """A subscriber on ``heard`` (a key) that answers the first message of each step of
+    ATTACKED_STEPS with ``forge(step)`` (bytes), put on ``stream``/``ident`` at once (once per
+    step: an attacker that copies a key hears its own copies too); ``sent`` collects the
+    steps answered."""
+    def on_sample(sample):
+        step = codec.decode(sample.payload.to_bytes()).step
+        if step in ATTACKED_STEPS and step not in sent:
+            sent.add(step)
+            s.put(keys.key(stream, ident), forge(step),
+                  congestion_control=zenoh.CongestionControl.BLOCK)
+    return s.declare_subscriber(heard, on_sample)
+
+
+def _copy_after(s, keys, stream, ident: int, forge, sent: set[int]):
+    """Answers each message on ``stream``/``ident`` with ``forge(step)`` just after it."""
+    return _answer(s, keys, keys.key(stream, ident), stream, ident, forge, sent)
+
+
+def _empty_packet(sender: int, step: int) -> codec.Packet:
+    return codec.Packet(sender, step, 1, np.zeros((0, 5)), np.zeros((0, 5)))
+
+
+def test_a_members_broken_broadcast_after_its_real_one_changes_nothing(tmp_path, supervisors):
+    """Issue 21, rows 2 and 3: tx/1 with zero-length arrays put just after the real one
+    killed vehicle 3 (IndexError), and one with absurd poses steered it off (the mailbox kept
+    the last write). The channel now takes the first broadcast of a sender and step: each
+    copy after it is rejected as ``conflicting`` (or ``stale``, once the step is over), and
+    the run is the unattacked one, bit for bit."""
+    clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
+    absurd = codec.Packet(1, 0, 1, np.full((16, 5), 1e6), np.zeros((15, 5)))
+
+    def forge(step):
+        packet = _empty_packet(1, step) if step % 2 else dataclasses.replace(absurd,
+                                                                             sent_step=step)
+        return codec.encode("vehicle", 1, step, codec.Tx(packet=packet))
+
+    sent: set[int] = set()
+    got = _attack_held_run(supervisors, tmp_path / "tx-after", "vehicle-1",
+                           lambda s, keys: _copy_after(s, keys, topics.TX, 1, forge, sent),
+                           "--duration", "10")
+    _same_run(got, clean)
+    assert got["followers"] == clean["followers"]
+    rejected = got["rejected_messages"]
+    assert len(sent) == len(ATTACKED_STEPS)
+    assert rejected["conflicting"] + rejected["stale"] == len(sent), rejected
+
+
+def test_a_members_broken_broadcast_before_its_real_one_cannot_raise_in_a_neighbour(
+        tmp_path, supervisors):
+    """Issue 21, row 2, the other way round: the attacker answers each state of vehicle 1 at
+    once with a broadcast of zero-length arrays, racing vehicle 1's own solve, so the forged
+    one is the first of its step and the channel delivers it. A neighbour drops each as
+    ``implausible`` and goes on with what it had: nobody dies or falls behind, and the run
+    ends normally. What vehicle 1's neighbours lose is vehicle 1's real broadcasts (its own
+    to ruin)."""
+    sent: set[int] = set()
+
+    def forge(step):
+        return codec.encode("vehicle", 1, step, codec.Tx(packet=_empty_packet(1, step)))
+
+    got = _attack_held_run(
+        supervisors, tmp_path / "tx-before", "vehicle-1",
+        lambda s, keys: _answer(s, keys, keys.key(topics.STATE, 1), topics.TX, 1, forge, sent),
+        "--duration", "10")
+    assert len(sent) >= 10
+    assert got["rejected_messages"]["implausible"] >= 1
+    for i in ("1", "2", "3"):
+        f = got["followers"][i]
+        assert f["membership"] == [] and f["deadline_misses"] == 0, (i, f)
+
+
+def test_the_leaders_and_the_channels_copies_after_theirs_change_nothing(tmp_path,
+                                                                         supervisors):
+    """Issue 21, item 5, with the leader's and the channel's logins: a copy of each leader
+    broadcast with an empty packet, and of each of vehicle 2's inboxes with a packet of
+    absurd poses, put just after the real one. The channel takes the leader's first, vehicle
+    2 the channel's first: the run is the unattacked one, bit for bit."""
+    clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
+
+    def leader_copy(step):
+        return codec.encode("leader", 0, step, codec.Tx(packet=_empty_packet(0, step)))
+
+    def inbox_copy(step):
+        lie = codec.Packet(0, max(step - 1, 0), 1, np.full((16, 5), 1e6), np.zeros((15, 5)))
+        return codec.encode("channel", 2, step, codec.Inbox(packets=(lie,)))
+
+    out = tmp_path / "infrastructure"
+    creds = _logins(tmp_path / "credentials")
+    p = supervisors.start(out, "--scenario", "smoke", "--no-record", "--paused",
+                          "--credentials", str(creds), "--duration", "10")
+    wait_step(out, topics.PAUSE_STEP)
+    info = json.loads((out / "processes.json").read_text())
+    keys = topics.Keys(info["run"])
+    leader = _outsider(info["endpoint"], access.read(creds / "leader.json"))
+    channel = _outsider(info["endpoint"], access.read(creds / "channel.json"))
+    sent_tx: set[int] = set()
+    sent_rx: set[int] = set()
+    try:
+        kept = [_copy_after(leader, keys, topics.TX, 0, leader_copy, sent_tx),
+                _copy_after(channel, keys, topics.INBOX, 2, inbox_copy, sent_rx)]
+        time.sleep(0.5)
+        resumed = subprocess.run([sys.executable, "-m", "supervisor", "resume", "--run",
+                                  info["run"]], capture_output=True, text=True, timeout=60)
+        assert resumed.returncode == 0, resumed.stderr
+        status, err = _finish(p)
+        del kept
+    finally:
+        leader.close()
+        channel.close()
+    assert status == 0, err[-2000:]
+    got = _summary(out)
+    _same_run(got, clean)
+    assert got["followers"] == clean["followers"]
+    rejected = got["rejected_messages"]
+    assert len(sent_tx) == len(sent_rx) == len(ATTACKED_STEPS)
+    assert rejected["conflicting"] + rejected["stale"] == len(sent_tx) + len(sent_rx), rejected
+
+
+def test_an_extra_liveliness_token_cannot_hide_a_kill(tmp_path, supervisors):
+    """Issue 21, row 5: with vehicle 1's login, an extra token ``alive/vehicle/1/x``, then
+    vehicle 1 killed at t = 4 s: the kill was hidden (the ocean waited for it, a 5 s stall,
+    and called it a hang). The supervisor now tells the run when its child has exited, and
+    only the token of the process it started counts: the run is the in-process one with the
+    same kill, a kill and not a hang."""
+    path = tmp_path / "smoke-kill.toml"
+    path.write_text('extends = "smoke"\nname = "smoke-kill"\nduration_s = 10.0\n'
+                    '[[faults]]\nat_s = 4.0\naction = "kill"\ntarget = 1\n')
+    clean = inprocess.run(scenario.load(path))
+
+    def attack(s, keys):
+        return s.liveliness().declare_token(keys.alive("vehicle", 1, "x"))
+
+    got = _attack_held_run(supervisors, tmp_path / "token", "vehicle-1", attack,
+                           "--scenario", str(path))
+    _same_run(got, clean)
+    assert got["followers"] == clean["followers"]
+    assert [e["cause"] for e in got["followers"]["1"]["membership"]] == [topics.KILLED]
+
+
+def test_a_single_router_run_has_no_router_login():
+    """Issue 21, row 7: the ``router`` login may put every key; only routers that link hosts
+    (``supervisor router``) need it, so a run's own router has no such user."""
+    ids = _smoke_ids()
+    assert access.ROUTER not in access.users(ids)
+    subjects = [s["id"] for s in access.acl("run", ids)["subjects"]]
+    assert access.ROUTER not in subjects
+    assert access.ROUTER in access.users(ids, linked=True)
+    assert access.ROUTER in [s["id"] for s in access.acl("*", ids, linked=True)["subjects"]]

@@ -13,7 +13,11 @@
 - A process holding a callback subscriber never exits unless its session is closed, so
   :class:`Bus` is a context manager that always closes it.
 - Every received message is decoded and checked against its stream (:func:`topics.check`); a bad
-  one is counted in :attr:`Bus.rejected`, logged once per reason and dropped.
+  one is counted by cause (:data:`codec.REJECT_CAUSES`) in :attr:`Bus.rejected_by`, logged once
+  per stream and cause, and dropped. A handler may reject too, by returning the cause.
+- A lockstep :class:`Mailbox` takes the first valid message of each sender and step
+  (:meth:`Mailbox.offer`): a later copy is a ``duplicate`` or ``conflicting``, one of a step
+  the process is done with ``stale``.
 """
 
 from __future__ import annotations
@@ -43,6 +47,11 @@ CONNECT_TIMEOUT_MS = 10000
 FLUSH_S = 0.2
 #: Longest sleep of a lockstep wait between two looks at its condition (s).
 POLL_S = 0.05
+#: A router drops a message bigger than this (bytes: the codec's limit and room for Zenoh's
+#: own headers) that reaches it in fragments, before they could stall a receiver's link
+#: (uuvsim.codec.MAX_MESSAGE_BYTES); a smaller one travels whole, and its receiver's codec
+#: rejects it if it is above the codec's limit.
+ROUTER_MAX_MESSAGE_BYTES = codec.MAX_MESSAGE_BYTES + 2048
 log = logging.getLogger(__name__)
 
 
@@ -65,12 +74,14 @@ class Tls:
 def config(mode: str, listen=(), connect=(), admin: bool = False,
            login: tuple[str, str] | None = None, dictionary: Path | None = None,
            acl: dict | None = None, tls: Tls | None = None,
-           lease_ms: int = LEASE_MS) -> zenoh.Config:
+           lease_ms: int = LEASE_MS, zid: str | None = None) -> zenoh.Config:
     """A Zenoh config for ``mode`` with explicit endpoints and no scouting; ``login`` (user,
     password) to log in to a router, ``dictionary`` and ``acl`` for a router that checks who
-    comes in and what they say."""
+    comes in and what they say; ``zid`` the session's id (None: Zenoh draws one)."""
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
+    if zid is not None:
+        c.insert_json5("id", json.dumps(zid))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -80,6 +91,8 @@ def config(mode: str, listen=(), connect=(), admin: bool = False,
         c.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     if admin:
         c.insert_json5("adminspace/enabled", "true")
+    if mode == "router":
+        c.insert_json5("transport/link/rx/max_message_size", str(ROUTER_MAX_MESSAGE_BYTES))
     usrpwd = {}
     if login is not None:
         usrpwd.update(user=login[0], password=login[1])
@@ -95,7 +108,8 @@ def config(mode: str, listen=(), connect=(), admin: bool = False,
             "root_ca_certificate": str(tls.ca), "enable_mtls": True,
             "listen_private_key": str(tls.key), "listen_certificate": str(tls.certificate),
             "connect_private_key": str(tls.key), "connect_certificate": str(tls.certificate),
-            "verify_name_on_connect": False}))
+            # the other side's certificate must name the host connected to (subjectAltName)
+            "verify_name_on_connect": True}))
     return c
 
 
@@ -110,7 +124,8 @@ def open_router(listen: str = LOOPBACK_LISTEN, credentials: Path | None = None,
     """
     login = dictionary = None
     if credentials is not None:
-        login = access.read(Path(credentials) / f"{access.ROUTER}.json")
+        if connect:
+            login = access.read(Path(credentials) / f"{access.ROUTER}.json")
         dictionary = Path(credentials) / access.DICTIONARY
     session = zenoh.open(config("router", [listen], connect, admin=True, login=login,
                                 dictionary=dictionary, acl=acl, tls=tls, lease_ms=lease_ms))
@@ -145,20 +160,25 @@ class Bus:
     """One process's session on the run's bus, with its role and id."""
 
     def __init__(self, connect: str, run: str, role: str, ident: int,
-                 credentials: Path | None = None, tls: Tls | None = None,
-                 lease_ms: int = LEASE_MS):
-        """A client session on the router at ``connect``, logged in with the user and password
-        of the ``credentials`` file (None: without; only a router without authentication lets
-        it in)."""
+                 credentials: Path | tuple[str, str] | None = None, tls: Tls | None = None,
+                 lease_ms: int = LEASE_MS, zid: str | None = None):
+        """A client session on the router at ``connect``, logged in with ``credentials``: a
+        (user, password), or a credentials file (None: without; only a router without
+        authentication lets it in); ``zid``: the id to open the session with. A ``cli``
+        login's session opens with an id that proves it (uuvsim.access.cli_zid)."""
         if role not in codec.ROLES:
             raise ValueError(f"unknown role {role!r}")
         self.keys = topics.Keys(run)
         self.role, self.ident = role, ident
-        login = access.read(credentials) if credentials is not None else None
+        login = (access.read(credentials) if isinstance(credentials, str | Path)
+                 else credentials)
+        if zid is None and login is not None and login[0] == access.CLI:
+            zid = access.cli_zid(login[1])
         self.session = zenoh.open(config("client", connect=[connect], login=login, tls=tls,
-                                         lease_ms=lease_ms))
-        self.rejected = 0
-        self._reasons: set[str] = set()
+                                         lease_ms=lease_ms, zid=zid))
+        #: Rejected messages by cause (every cause of codec.REJECT_CAUSES, 0 until one comes).
+        self.rejected_by: dict[str, int] = dict.fromkeys(codec.REJECT_CAUSES, 0)
+        self._reasons: set[tuple[str, str]] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._keep: list = []  # subscribers, tokens and queryables live as long as the bus
         self._lock = threading.Lock()
@@ -196,25 +216,35 @@ class Bus:
 
     # --- receiving ---------------------------------------------------------------------------
 
-    def reject(self, reason: str, detail: str) -> None:
-        """Counts a bad message; logs each reason once."""
+    @property
+    def rejected(self) -> int:
+        """How many received messages were rejected, whatever the cause."""
+        return sum(self.rejected_by.values())
+
+    def reject(self, cause: str, where: str, detail: str, count: int = 1) -> None:
+        """Counts ``count`` bad messages of ``cause`` (one of codec.REJECT_CAUSES) received on
+        ``where`` (a stream's name); logs each (where, cause) once."""
+        if cause not in self.rejected_by:
+            raise ValueError(f"unknown reject cause {cause!r}")
         with self._lock:
-            self.rejected += 1
-            first = reason not in self._reasons
-            self._reasons.add(reason)
+            self.rejected_by[cause] += count
+            first = (where, cause) not in self._reasons
+            self._reasons.add((where, cause))
         if first:
-            log.warning("rejected a message (%s): %s; further ones are only counted",
-                        reason, detail)
+            log.warning("rejected a message on %s (%s): %s; further ones are only counted",
+                        where, cause, detail)
 
     def subscribe(self, stream: topics.Stream,
-                  handler: Callable[[codec.Message, int | None], None],
+                  handler: Callable[[codec.Message, int | None], str | None],
                   ident: int | None = None,
                   steps: Callable[[int], bool] | None = None) -> None:
-        """Calls ``handler(message, key_id)`` for every valid message on ``stream``.
+        """Calls ``handler(message, key_id)`` for every valid message on ``stream``; a handler
+        that returns a cause of codec.REJECT_CAUSES (e.g. :meth:`Mailbox.offer`'s) has
+        rejected the message, and it is counted.
 
         ``ident`` None subscribes to every id of a per-vehicle stream. ``steps``: whether a
-        message stamped with that step can be legitimate (uuvsim.node.StepWindow); one that
-        cannot is rejected and counted. Runs on Zenoh's thread.
+        message stamped with that step can be legitimate (uuvsim.node.StepWindow); one stamped
+        beyond is rejected as ``early``. Runs on Zenoh's thread.
         """
         expr = self.keys.key(stream, ident) if ident is not None else self.keys.all(stream)
 
@@ -229,16 +259,23 @@ class Bus:
                         message.role, message.id):
                     raise codec.CodecError(f"{stream.name}: sender {message.role} "
                                            f"{message.id} does not match the key (spoofed)")
-                if steps is not None and not steps(message.step):
-                    raise codec.CodecError(f"{stream.name}: step {message.step} out of range "
-                                           f"(from {message.role} {message.id})")
             except (codec.CodecError, ValueError) as err:
-                self.reject(f"{stream.name}: {str(err).split(':')[0]}", str(err))
+                text = str(err)
+                self.reject("spoofed" if "(spoofed)" in text else "malformed", stream.name,
+                            text)
+                return
+            if steps is not None and not steps(message.step):
+                self.reject("early", stream.name, f"step {message.step} beyond the window "
+                            f"(from {message.role} {message.id})")
                 return
             try:
-                handler(message, key_id)
+                cause = handler(message, key_id)
             except Exception:  # a handler bug must not vanish into Zenoh's thread
                 log.exception("handler for %s failed", stream.name)
+                return
+            if cause is not None:
+                self.reject(cause, stream.name, f"step {message.step} from {message.role} "
+                            f"{message.id}")
 
         self._keep.append(self.session.declare_subscriber(expr, on_sample))
 
@@ -303,11 +340,45 @@ class Mailbox:
     def __init__(self):
         self.cond = threading.Condition()
         self._items: dict[tuple[str, int | None, int], object] = {}
+        #: (stream, id, step) -> the digest of the message taken there, kept until the step is
+        #: discarded, so that a copy arriving after the take is still recognised.
+        self._taken: dict[tuple[str, int | None, int], bytes] = {}
+        #: Messages stamped before this step are ``stale`` (:meth:`discard_before`), but on the
+        #: streams in ``_late_ok``.
+        self._floor = 0
+        self._late_ok: set[str] = set()
 
     def put(self, stream: topics.Stream, ident: int | None, step: int, body) -> None:
+        """Files ``body`` (a fact of this process's own, e.g. a clock tick it heard: a later
+        put replaces it); what comes from a sender goes through :meth:`offer`."""
         with self.cond:
             self._items[(stream.name, ident, step)] = body
             self.cond.notify_all()
+
+    def offer(self, stream: topics.Stream, ident: int | None, message: codec.Message,
+              body=None) -> str | None:
+        """Files ``message``'s body (or ``body``, what the receiver makes of it) under
+        (stream, ident, its step) unless one is there already: the first valid message of a
+        sender and step wins. Returns None if it was taken, else the cause of its rejection:
+        ``duplicate`` (an exact copy), ``conflicting`` (a different message for a step already
+        taken) or ``stale`` (a step this process is done with)."""
+        key = (stream.name, ident, message.step)
+        with self.cond:
+            if message.step < self._floor and stream.name not in self._late_ok:
+                return "stale"
+            taken = self._taken.get(key)
+            if taken is not None:
+                return "duplicate" if taken == message.digest else "conflicting"
+            self._taken[key] = message.digest
+            self._items[key] = message.body if body is None else body
+            self.cond.notify_all()
+        return None
+
+    def accept_late(self, stream: topics.Stream) -> None:
+        """Lets messages of ``stream`` stamped before the floor in (a real-time process takes a
+        late one in the next step); they are still taken once per sender and step."""
+        with self.cond:
+            self._late_ok.add(stream.name)
 
     def notify(self) -> None:
         with self.cond:
@@ -334,10 +405,14 @@ class Mailbox:
             return [self._items.pop(k) for k in keys]
 
     def discard_before(self, step: int) -> None:
-        """Forgets everything stamped before ``step`` (late or replayed messages)."""
+        """Forgets everything stamped before ``step``; a message stamped before it that comes
+        later is ``stale`` (:meth:`offer`)."""
         with self.cond:
+            self._floor = max(self._floor, step)
             for key in [k for k in self._items if k[2] < step]:
                 del self._items[key]
+            for key in [k for k in self._taken if k[2] < step]:
+                del self._taken[key]
 
     def wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
         """Waits until ``ready()`` (evaluated under the lock) or the deadline; True if ready.

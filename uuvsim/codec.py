@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 import types
 import typing
@@ -22,10 +23,17 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
-#: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread).
-SCHEMA_VERSION = 6
-#: Largest encoded message accepted (bytes).
-MAX_MESSAGE_BYTES = 256 * 1024
+#: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread);
+#: 7: Health.rejected by cause, the control stream keyed by its sender.
+SCHEMA_VERSION = 7
+#: Largest encoded message sent or accepted (bytes). Zenoh (eclipse-zenoh 1.10.2, loopback)
+#: fragments a message above about 48 KB, and a fragmented one sent with BLOCK through the
+#: router stalled the receiving client's link until the router closed it 5 s later (measured,
+#: one message each: 49152, 55000 to 262154 bytes stalled it; 8000 to 49500 arrived, as did one
+#: of 50000). So nobody sends more than this, and the run's router drops a
+#: bigger message at its door (uuvsim.bus.ROUTER_MAX_MESSAGE_BYTES): one member cannot knock
+#: out another's session. The largest honest message is far below it (a few kB).
+MAX_MESSAGE_BYTES = 40 * 1024
 #: Largest number of elements in one array, and of items in one list (a channel report lists
 #: every packet copy settled in a step: a fleet of tens of followers reaches hundreds).
 MAX_ARRAY_ELEMENTS = 4096
@@ -33,6 +41,15 @@ MAX_LIST_ITEMS = 2048
 MAX_STR_CHARS = 256
 #: The roles a sender may have.
 ROLES = ("ocean", "leader", "channel", "vehicle", "supervisor")
+#: Why a receiver dropped a message (issue 21), counted by cause in health and the summary:
+#: ``malformed`` (not a valid message of its stream), ``spoofed`` (its envelope names a sender
+#: the key it came on does not: the key is what the router authenticated), ``early`` (stamped
+#: for a step whose state is not out yet: nothing can be pre-placed), ``stale`` (a step the
+#: receiver is done with), ``conflicting`` (a second, different message of a sender and step
+#: already taken: the first valid one wins), ``duplicate`` (an exact copy of one taken),
+#: ``implausible`` (well formed, but no honest sender sends it: vehicle.neighbours).
+REJECT_CAUSES = ("malformed", "spoofed", "early", "stale", "conflicting", "duplicate",
+                 "implausible")
 _FLOAT64_LE = np.dtype("<f8")
 _all = np.logical_and.reduce
 
@@ -239,12 +256,12 @@ class ChannelReport:
 
 @dataclass(frozen=True)
 class Health:
-    """any process -> supervisor: how many received messages it has rejected so far, the CPU
-    time (user + system, s) it has used so far, and the Zenoh id of its session (so that the
-    supervisor can tell its own processes' sessions from anyone else's)."""
+    """any process -> supervisor: how many received messages it has rejected so far, one count
+    per cause of :data:`REJECT_CAUSES` (in that order), the CPU time (user + system, s) it has
+    used so far, and the Zenoh id of its session."""
 
     KIND: typing.ClassVar[str] = "health"
-    rejected: int
+    rejected: tuple[int, ...]
     cpu_s: float = 0.0
     zid: str = ""
 
@@ -273,6 +290,8 @@ class Message:
     id: int
     step: int
     body: typing.Any
+    #: A digest of the bytes it came as: two copies of one message have the same digest.
+    digest: bytes = dataclasses.field(default=b"", compare=False, repr=False)
 
     @property
     def kind(self) -> str:
@@ -315,7 +334,11 @@ def encode(role: str, sender_id: int, step: int, body) -> bytes:
     payload = {"v": SCHEMA_VERSION, "kind": body.KIND, "role": role, "id": int(sender_id),
                "step": int(step)}
     payload.update(_pack_value(body))
-    return msgpack.packb(payload, use_bin_type=True)
+    raw = msgpack.packb(payload, use_bin_type=True)
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise ValueError(f"a {body.KIND} message of {len(raw)} bytes exceeds the limit "
+                         f"{MAX_MESSAGE_BYTES} (uuvsim.codec.MAX_MESSAGE_BYTES)")
+    return raw
 
 
 # --- decoding ---------------------------------------------------------------------------------
@@ -493,5 +516,6 @@ def decode(raw: bytes, expect: type | None = None) -> Message:
     if step < 0:
         raise CodecError(f"negative step {step}")
     body = _unpack_fields(cls, table, kind, _ENVELOPE)
-    return Message(role=role, id=sender, step=step, body=body)
+    return Message(role=role, id=sender, step=step, body=body,
+                   digest=hashlib.blake2b(raw, digest_size=16).digest())
 

@@ -169,21 +169,42 @@ class Liveness:
         self.on_death = on_death
         self._tokens: dict[tuple[str, int], set[str]] = {}
         self._died_at: dict[tuple[str, int], float] = {}
+        #: (role, id) -> the PID of its one process, as its supervisor said (0: none now).
+        self._pid: dict[tuple[str, int], int] = {}
+
+    def _counts(self, key: tuple[str, int], incarnation: str) -> bool:
+        pid = self._pid.get(key)
+        return pid is None or incarnation.split("-", 1)[0] == str(pid)
 
     def on_change(self, role: str, ident: int, incarnation: str, alive: bool) -> None:
         with self.mailbox.cond:
             key = (role, ident)
             tokens = self._tokens.setdefault(key, set())
             before = bool(tokens)
-            if alive:
+            if alive and self._counts(key, incarnation):
                 tokens.add(incarnation)
             else:
                 tokens.discard(incarnation)
-            if before and not tokens:
-                self._died_at[key] = time.monotonic()
-                if self.on_death is not None:
-                    self.on_death(role, ident)
-            self.mailbox.cond.notify_all()
+            self._settle(key, before)
+
+    def incarnation(self, role: str, ident: int, pid: int) -> None:
+        """The supervisor says that (role, id)'s one process is ``pid`` (0: it has none now,
+        it exited): only that process's token counts (uuvsim.bus.Bus.declare_alive names it by
+        its PID), so that an extra token of the same login cannot hide a death (issue 21)."""
+        with self.mailbox.cond:
+            key = (role, ident)
+            self._pid[key] = pid
+            tokens = self._tokens.setdefault(key, set())
+            before = bool(tokens)
+            tokens.intersection_update({t for t in tokens if self._counts(key, t)})
+            self._settle(key, before)
+
+    def _settle(self, key: tuple[str, int], before: bool) -> None:
+        if before and not self._tokens[key]:
+            self._died_at[key] = time.monotonic()
+            if self.on_death is not None:
+                self.on_death(*key)
+        self.mailbox.cond.notify_all()
 
     def recently_died(self, role: str, ident: int) -> bool:
         died = self._died_at.get((role, ident))
@@ -292,11 +313,12 @@ def join(b: bus.Bus, ident: int, log: logging.Logger, cause: str,
 
 
 def report_health(b: bus.Bus, step: int, final: bool = False) -> None:
-    """Publishes this process's rejected-message count and CPU time (every HEALTH_EVERY steps,
-    and last)."""
+    """Publishes this process's rejected-message counts by cause and its CPU time (every
+    HEALTH_EVERY steps, and last)."""
     if final or step % HEALTH_EVERY == 0:
         b.publish(topics.HEALTH, None, step, codec.Health(
-            rejected=b.rejected, cpu_s=time.process_time(), zid=str(b.session.zid())))
+            rejected=tuple(b.rejected_by[c] for c in codec.REJECT_CAUSES),
+            cpu_s=time.process_time(), zid=str(b.session.zid())))
 
 
 def lease_for(deadline_s: float) -> int:
@@ -310,7 +332,9 @@ def connect(args, role: str, ident: int, log: logging.Logger) -> bus.Bus:
     tls = bus.Tls(*args.tls) if args.tls else None
     lease_ms = lease_for(args.deadline)
     try:
-        b = bus.Bus(args.connect, args.run, role, ident, args.credentials, tls, lease_ms)
+        login, zid = (access.take(args.credentials) if args.credentials is not None
+                      else (None, None))
+        b = bus.Bus(args.connect, args.run, role, ident, login, tls, lease_ms, zid)
         report_health(b, args.start_step, final=True)   # at once: the supervisor learns our id
         return b
     except ValueError as err:   # a credentials or TLS file that cannot be used

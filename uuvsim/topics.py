@@ -12,6 +12,7 @@ import re
 from dataclasses import dataclass
 
 from uuvsim import codec
+from uuvsim.scenario import LEADER_ID
 
 PREFIX = "uuvf"
 _RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -40,8 +41,10 @@ CHANNEL = Stream("channel", codec.ChannelReport, ("channel",), False)
 #: Every process's running count of rejected messages, under its own role and id.
 HEALTH = Stream("health", codec.Health, ("ocean", "leader", "channel", "vehicle"), False,
                 by_sender=True)
-#: Requests to the supervisor (kill, restart, status, ...) and its orders to processes.
-CONTROL = Stream("control", codec.Control, ("supervisor", "ocean"), False)
+#: The supervisor's orders to processes and the ocean's membership announcements, under the
+#: sender's role and id: the router lets each login put only its own, so the role a receiver
+#: acts on is the one the router authenticated, not the one the envelope claims.
+CONTROL = Stream("control", codec.Control, ("supervisor", "ocean"), False, by_sender=True)
 STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, HEALTH, CONTROL)
 _BY_NAME = {s.name: s for s in STREAMS}
 #: Liveliness tokens: ``uuvf/<run>/alive/<role>/<id>/<incarnation>``.
@@ -143,12 +146,28 @@ class Keys:
         return parts[1], int(parts[2])
 
 
+def sender_role(stream: Stream, ident: int | None) -> str | None:
+    """The role the router lets put on a per-id ``stream`` key of vehicle ``ident``
+    (uuvsim.access): ``tx/0`` is the leader's, every other ``tx/<i>`` vehicle i's; None for a
+    stream whose key names its sender (``by_sender``) or that has one role only."""
+    if stream is TX and ident is not None:
+        return "leader" if ident == LEADER_ID else "vehicle"
+    return None
+
+
 def check(stream: Stream, ident: int | None, message: codec.Message) -> None:
-    """Raises CodecError unless ``message`` may travel on ``stream`` (kind, role, spoofed id)."""
+    """Raises CodecError unless ``message`` may travel on ``stream``: its kind, and a sender
+    (role and id) that the key it came on, which the router authenticated, allows. The
+    ``spoofed`` ones (a sender other than the key's) say so in their text."""
     if not isinstance(message.body, stream.kind):
         raise codec.CodecError(f"{stream.name}: kind {message.kind!r} does not belong here")
     if message.role not in stream.roles:
-        raise codec.CodecError(f"{stream.name}: role {message.role!r} may not send here")
+        raise codec.CodecError(f"{stream.name}: role {message.role!r} may not send here "
+                               f"(spoofed)")
+    role = sender_role(stream, ident)
+    if role is not None and message.role != role:
+        raise codec.CodecError(f"{stream.name}/{ident}: role {message.role!r} where the key "
+                               f"is {role!r}'s (spoofed)")
     if ident is not None and message.id != ident:
         raise codec.CodecError(f"{stream.name}/{ident}: sender id {message.id} does not "
                                f"match the key (spoofed)")

@@ -32,7 +32,7 @@ from uuvsim.codec import Packet
 from uuvsim.scenario import LEADER_ID, Scenario
 from vehicle import inner, outer
 from vehicle.feso import Feso
-from vehicle.neighbours import NeighbourTable, shifted
+from vehicle.neighbours import NeighbourTable, operating_area, shifted
 
 #: The nominal velocity is reset to the measured one when they drift further apart (m/s, rad/s).
 TUBE_RESET = 0.5
@@ -88,7 +88,8 @@ class DrmpcController:
         # may hold one), so its slot is kept even when UUV_i does not hear it directly
         heard = (tuple(sorted({LEADER_ID, *self.senders})) if c.relay_leader else self.senders)
         self.table = NeighbourTable(heard, scenario.channel.t_max, self.n,
-                                    max(c.h_max, scenario.leader.broadcast_every), c.nu_max)
+                                    max(c.h_max, scenario.leader.broadcast_every), c.nu_max,
+                                    operating_area(scenario))
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)

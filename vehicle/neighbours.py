@@ -19,12 +19,33 @@ from __future__ import annotations
 
 import numpy as np
 
+from leader.path import ReferencePath
 from uuvsim import model
 from uuvsim.codec import Packet
 
 #: A packet's predicted velocities may reach this multiple of nu_max (eq. 19's box) before it
 #: is taken for one no controller made.
 NU_PLAUSIBLE = 2.0
+
+
+def operating_area(scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The box (NED x, y, z, m: lowest and highest corner) that every honest predicted pose of
+    a run lies in: the leader's path and the followers' start box (or start poses), widened by
+    how far a vehicle moving at NU_PLAUSIBLE times its speed bound goes in the run and one
+    horizon beyond it (a current up to the speed bound included)."""
+    path = ReferencePath(scenario.leader)
+    points = [path.sample(k * scenario.dt_s)[0][:3] for k in range(scenario.steps + 1)]
+    fleet = scenario.fleet
+    for f in fleet.followers:
+        if f.initial_eta is not None:
+            points.append(np.asarray(f.initial_eta[:3], dtype=float))
+        else:
+            points += [np.array([x, y, 0.0]) for x in fleet.initial_x for y in fleet.initial_y]
+    c = scenario.controller
+    speed = NU_PLAUSIBLE * float(np.linalg.norm(np.asarray(c.nu_max, dtype=float)[:3]))
+    reach = speed * (scenario.steps + c.horizon + scenario.channel.t_max) * scenario.dt_s
+    points = np.array(points)
+    return points.min(axis=0) - reach, points.max(axis=0) + reach
 
 
 def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -60,16 +81,20 @@ class NeighbourTable:
     A packet is taken only if it is one the protocol can produce (:meth:`check`): the codec has
     checked its types and that its numbers are finite, but a member's bug or a process taken
     over can still send a prediction of the wrong length, one stamped after the step it
-    arrives at, an interval no rule (20) picks, or velocities no plan has (every plan keeps
+    arrives at, an interval no rule (20) picks, velocities no plan has (every plan keeps
     |nu| <= nu_max, eq. 19; the check allows NU_PLAUSIBLE times that, for the leader's path
-    and the compact frame's rounding). Such a packet is dropped and counted
+    and the compact frame's rounding), or poses outside the run's operating area
+    (:func:`operating_area`). Such a packet is dropped and counted
     (``rejected``), and UUV_i goes on with what it had: nothing a neighbour sends can raise
     here or in :func:`shifted`.
     """
 
     def __init__(self, senders: tuple[int, ...], t_max: int, horizon: int,
-                 max_interval: int, nu_max):
+                 max_interval: int, nu_max,
+                 area: tuple[np.ndarray, np.ndarray] | None = None):
         self.senders = senders
+        #: (lowest, highest) NED position a pose may have (:func:`operating_area`; None: any).
+        self.area = area
         self.t_max = t_max
         self.horizon = horizon
         self.nu_bound = NU_PLAUSIBLE * np.asarray(nu_max, dtype=float)
@@ -91,6 +116,9 @@ class NeighbourTable:
             return f"interval {p.interval} outside 1..{self.max_interval}"
         if np.any(np.abs(p.nu) > self.nu_bound):
             return f"velocities beyond {NU_PLAUSIBLE:g} nu_max"
+        if self.area is not None and (np.any(p.eta[:, :3] < self.area[0])
+                                      or np.any(p.eta[:, :3] > self.area[1])):
+            return "poses outside the operating area"
         return None
 
     def receive(self, packets, step: int) -> None:

@@ -37,9 +37,11 @@ def run(args, scenario: Scenario, log) -> int:
         mailbox.notify()
 
     with node.connect(args, ROLE, i, log) as b:
-        b.subscribe(topics.STATE, lambda m, _i: mailbox.put(topics.STATE, i, m.step, m.body),
+        if args.realtime:    # packets that come late are taken in the next step
+            mailbox.accept_late(topics.INBOX)
+        b.subscribe(topics.STATE, lambda m, _i: mailbox.offer(topics.STATE, i, m),
                     ident=i, steps=window)
-        b.subscribe(topics.INBOX, lambda m, _i: mailbox.put(topics.INBOX, i, m.step, m.body),
+        b.subscribe(topics.INBOX, lambda m, _i: mailbox.offer(topics.INBOX, i, m),
                     ident=i, steps=window)
         b.subscribe(topics.CLOCK, on_clock)
         b.watch_alive(live.on_change)
@@ -85,6 +87,9 @@ def run(args, scenario: Scenario, log) -> int:
             packets = [p for box in mailbox.take_upto(topics.INBOX, i, k) for p in box.packets]
             mailbox.discard_before(k + 1)
             out = controller.step(k, state.eta, state.nu, packets)
+            if out.rejected_packets:    # vehicle.neighbours: not a plan any neighbour flies
+                b.reject("implausible", topics.INBOX.name, f"{out.rejected_packets} neighbour "
+                         f"packet(s) at step {k}", count=out.rejected_packets)
             b.publish(topics.COMMAND, i, k, codec.Command(tau=out.tau))
             b.publish(topics.TX, i, k, codec.Tx(packet=out.packet))
             b.publish(topics.TELEMETRY, i, k, codec.Telemetry(
