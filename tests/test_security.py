@@ -359,6 +359,27 @@ def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
     assert rejected["conflicting"] + rejected["stale"] == len(sent), (rejected, len(sent))
 
 
+def test_a_members_commands_stamped_ahead_are_early_and_change_nothing(tmp_path,
+                                                                      supervisors):
+    """Issue 21, row 1 as the table has it: cmd/1 with 1e4 N of surge stamped 2-3 steps ahead
+    (here: put while the run is held at step 1, for steps 2-4). A command exists only once
+    its state is out, so the ocean rejects them as ``early``: the run is the unattacked one,
+    bit for bit, vehicle 1's included."""
+    clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
+
+    def attack(s, keys):
+        for step in range(topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 4):
+            s.put(keys.key(topics.COMMAND, 1), codec.encode(
+                "vehicle", 1, step, codec.Command(tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
+                congestion_control=zenoh.CongestionControl.BLOCK)
+
+    got = _attack_held_run(supervisors, tmp_path / "ahead", "vehicle-1", attack,
+                           "--duration", "10")
+    _same_run(got, clean)
+    assert got["followers"] == clean["followers"]
+    assert got["rejected_messages"]["early"] == got["rejected_messages"]["total"] == 3
+
+
 def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
     """Issue 21, row 4: any vehicle could ask ``join?id=2`` and the ocean dropped vehicle 2 to
     let it join again (37 asks: 51 silent steps). The join query is keyed by the asker now
