@@ -22,7 +22,7 @@ from supervisor.launcher import SESSION_CHECK_S
 from tests.conftest import pid_alive, wait_step
 from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME
-from uuvsim import access, bus, codec, scenario, topics
+from uuvsim import access, bus, codec, model, scenario, topics
 
 #: Whole-fleet runs: the slow tier (README "Tests").
 pytestmark = pytest.mark.slow
@@ -579,3 +579,41 @@ def test_a_single_router_run_has_no_router_login():
     assert access.ROUTER not in subjects
     assert access.ROUTER in access.users(ids, linked=True)
     assert access.ROUTER in [s["id"] for s in access.acl("*", ids, linked=True)["subjects"]]
+
+
+def test_a_members_plausible_lie_moves_only_its_listeners_and_at_their_speed(tmp_path,
+                                                                            supervisors):
+    """Issue 21, row 3, the bounded case: vehicle 1's login answers each state of vehicle 1 at
+    once with a packet of its true pose shifted 100 m north (still inside the operating area,
+    velocities zero: plausible), racing vehicle 1's own broadcast. Only vehicle 3 hears vehicle
+    1 in smoke (edges 0->1, 0->2, 1->3): vehicles 1 and 2 fly the unattacked run, and vehicle
+    3 follows the lie no faster than eq. 19 lets it (measured over 60 s, seed 5: 12.9 m at the
+    end against 0.011 m; a lie of 2000 m is dropped as implausible)."""
+    duration = 20.0
+    clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=duration))
+    sc = scenario.load("smoke")
+    n = sc.controller.horizon
+    sent: set[int] = set()
+
+    def attack(s, keys):
+        def on_state(sample):
+            m = codec.decode(sample.payload.to_bytes())
+            if m.step >= ATTACKED_STEPS.start:
+                eta = np.array(m.body.eta)
+                eta[model.X] += 100.0
+                lie = codec.Packet(1, m.step, 1, np.tile(eta, (n + 1, 1)), np.zeros((n, 5)))
+                s.put(keys.key(topics.TX, 1), codec.encode("vehicle", 1, m.step,
+                                                           codec.Tx(packet=lie)),
+                      congestion_control=zenoh.CongestionControl.BLOCK)
+                sent.add(m.step)
+        return s.declare_subscriber(keys.key(topics.STATE, 1), on_state)
+
+    got = _attack_held_run(supervisors, tmp_path / "lie", "vehicle-1", attack,
+                           "--duration", str(duration))
+    assert len(sent) >= 10
+    assert got["followers"]["1"] == clean["followers"]["1"]
+    assert got["followers"]["2"] == clean["followers"]["2"]
+    f3 = got["followers"]["3"]
+    assert f3["final_error_m"] > clean["followers"]["3"]["final_error_m"] + 1.0   # it did lie
+    speed = float(np.linalg.norm(np.asarray(sc.controller.nu_max)[:3]))
+    assert f3["final_error_m"] <= clean["followers"]["3"]["final_error_m"] + speed * duration
