@@ -106,11 +106,12 @@ class Collector:
         if (self.lockstep and i in self.silent_at[k]) or i not in self.builder.broadcasts:
             return
         self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms),
-                                   t.budget_hits, t.rejected_packets)
+                                   t.budget_hits, t.rejected_packets, t.lost_link)
         self.series.add_control(k, i, t.triggered, t.interval, t.fallback, t.nu_ref,
-                                t.disturbance, t.costs)
+                                t.disturbance, t.costs, t.lost_link)
         if self.recorder is not None:
-            self.recorder.add_telemetry(k, i, t.triggered, t.interval, t.nu_ref, t.disturbance)
+            self.recorder.add_telemetry(k, i, t.triggered, t.interval, t.nu_ref, t.disturbance,
+                                        t.lost_link)
 
     def on_control(self, m: codec.Message, _i) -> None:
         c = m.body
@@ -229,11 +230,11 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
         series.add_deliveries(rec.k, rec.deliveries)
         for i, out in rec.outputs.items():
             series.add_control(rec.k, i, out.triggered, out.interval, out.fallback,
-                               out.nu_ref, out.disturbance, out.costs)
+                               out.nu_ref, out.disturbance, out.costs, out.lost_link)
             broadcasts[i] += int(out.triggered)
             if recorder is not None:
                 recorder.add_telemetry(rec.k, i, out.triggered, out.interval, out.nu_ref,
-                                       out.disturbance)
+                                       out.disturbance, out.lost_link)
         if recorder is not None:
             recorder.add_plant(rec.k, rec.eta0, rec.truth, rec.errors)
             recorder.add_channel(rec.k, rec.deliveries, rec.totals, rec.in_flight, rec.events)

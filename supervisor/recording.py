@@ -8,7 +8,9 @@ Entities (NED world frame, logged as Forward-Right-Down so the viewer shows dept
   ``world/uuv<i>/path`` (static, at the end): its whole trajectory;
 - ``plots/error/uuv<i>``: formation error ||p_i - p_0 - Delta_i|| (m);
 - ``plots/interval/uuv<i>``: the interval H it chose (steps), ``plots/trigger/uuv<i>``: a
-  point at each broadcast; while a vehicle is silent (dead, hung) its telemetry series break;
+  point at each broadcast, ``plots/interval/lost_link/uuv<i>``: a cross at 0 at each step it
+  flew on its lost-link behaviour (controller.lost_link); while a vehicle is silent (dead,
+  hung) its telemetry series break;
 - ``plots/uuv<i>/eta``, ``nu``, ``tau``, ``nu_ref``, ``disturbance/estimate`` (FESO),
   ``disturbance/true`` (what the nominal model misses);
 - ``plots/channel/delay`` (mean delay of the packets delivered, steps), ``plots/channel/dropped``
@@ -162,6 +164,9 @@ class Recorder:
                     static=True)
             rec.log(f"plots/trigger/uuv{i}", rr.SeriesPoints(colors=[c], names=[f"UUV{i}"],
                                                              marker_sizes=[2.0]), static=True)
+            rec.log(f"plots/interval/lost_link/uuv{i}",
+                    rr.SeriesPoints(colors=[c], names=[f"UUV{i} lost link"], markers=["cross"],
+                                    marker_sizes=[3.0]), static=True)
             for name, labels in (("eta", ETA_NAMES), ("nu", NU_NAMES), ("tau", TAU_NAMES),
                                  ("nu_ref", [f"{n}_ref" for n in NU_NAMES]),
                                  ("disturbance/estimate", [f"{n} FESO" for n in TAU_NAMES]),
@@ -259,7 +264,8 @@ class Recorder:
         self.rec.log("world/current", rr.Arrows3D(origins=origins, vectors=vectors))
 
     def add_telemetry(self, k: int, i: int, triggered: bool, interval: int,
-                      nu_ref: np.ndarray, disturbance: np.ndarray) -> None:
+                      nu_ref: np.ndarray, disturbance: np.ndarray,
+                      lost_link: bool = False) -> None:
         last = self._last_telemetry.get(i)
         if last is not None and k > last + 1:   # silent in between: break the lines
             gap = last + 1
@@ -271,6 +277,8 @@ class Recorder:
         self._add(f"plots/interval/uuv{i}", "scalars", k, [float(interval)])
         if triggered:
             self._add(f"plots/trigger/uuv{i}", "scalars", k, [float(i)])
+        if lost_link:   # a mark at 0 in the interval view per step flown on lost link
+            self._add(f"plots/interval/lost_link/uuv{i}", "scalars", k, [0.0])
         self._add(f"plots/uuv{i}/nu_ref", "scalars", k, nu_ref)
         self._add(f"plots/uuv{i}/disturbance/estimate", "scalars", k, disturbance)
 

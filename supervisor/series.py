@@ -12,7 +12,8 @@ its reference pose only), in step order and then follower order:
 - from the controller, when its command was applied (null otherwise): ``triggered``,
   ``interval`` (H*, steps), ``fallback``, ``nu_ref`` (``u_ref`` .. ``r_ref``) and the FESO
   estimate ``feso_*``; at a trigger, the costs rule (20) compared: ``cost_v1`` (V^1),
-  ``cost_chosen`` (V^{H*}) and ``cost_hmax`` (V^{H_max}; null when the search did not solve it);
+  ``cost_chosen`` (V^{H*}) and ``cost_hmax`` (V^{H_max}; null when the search did not solve it),
+  and ``lost_link`` (it held no fresh prediction of anyone: controller.lost_link in force);
 - ``packets_received`` (delivered into its inbox for this step), ``received_from`` and
   ``delay_steps`` (lists, in sender order: who sent each of them and its age in steps on
   arrival), ``silent`` (no command of it applied) and ``late`` (alive but past the deadline).
@@ -48,7 +49,7 @@ class SeriesWriter:
         self.dt = scenario.dt_s
         self._plant: list[tuple[int, int, list[float], bool, bool]] = []
         self._leader: list[tuple[int, np.ndarray]] = []
-        self._control: dict[tuple[int, int], tuple[bool, int, bool, list[float]]] = {}
+        self._control: dict[tuple[int, int], tuple[bool, int, bool, list[float], bool]] = {}
         #: (step, receiver) -> [(sender, delay in steps), ...] delivered into that inbox.
         self._received: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
 
@@ -63,12 +64,14 @@ class SeriesWriter:
             self._plant.append((k, i, values, i in silent, i in late))
 
     def add_control(self, k: int, i: int, triggered: bool, interval: int, fallback: bool,
-                    nu_ref, disturbance, costs) -> None:
+                    nu_ref, disturbance, costs, lost_link: bool = False) -> None:
         """What follower i's controller did at step k (only for a command that was applied);
-        ``costs``: [V^1, V^{H*}, V^{H_max}], NaN where not solved."""
+        ``costs``: [V^1, V^{H*}, V^{H_max}], NaN where not solved; ``lost_link``: it flew on
+        its lost-link behaviour."""
         self._control[(k, i)] = (bool(triggered), int(interval), bool(fallback),
                                  [*map(float, nu_ref), *map(float, disturbance),
-                                  *(None if math.isnan(c) else float(c) for c in costs)])
+                                  *(None if math.isnan(c) else float(c) for c in costs)],
+                                 bool(lost_link))
 
     def add_deliveries(self, k: int, deliveries) -> None:
         """The packets (codec.Delivery: sender, receiver, delay) delivered into the inboxes of
@@ -99,6 +102,7 @@ class SeriesWriter:
         columns["fallback"] = pa.array([c and c[2] for c in control], type=pa.bool_())
         for n, name in enumerate(_CONTROL):
             columns[name] = pa.array([c and c[3][n] for c in control], type=pa.float64())
+        columns["lost_link"] = pa.array([c and c[4] for c in control], type=pa.bool_())
         follower = ids != LEADER_ID
         received = [sorted(self._received.get((int(k), int(i)), ())) if f else None
                     for k, i, f in zip(steps, ids, follower, strict=True)]

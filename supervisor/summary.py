@@ -57,6 +57,8 @@ class SummaryBuilder:
         self.budget_hits = {i: 0 for i in self.ids}
         #: Neighbour packets a follower dropped as ones the protocol cannot produce.
         self.rejected_packets = {i: 0 for i in self.ids}
+        #: Steps it flew on its lost-link behaviour (no fresh prediction of anyone it hears).
+        self.lost_link_steps = {i: 0 for i in self.ids}
         #: Steps whose command the thrusters saturated (ocean.plant: beyond tau_max).
         self.clamped_commands = {i: 0 for i in self.ids}
         self.restarts = {i: 0 for i in self.ids}
@@ -136,10 +138,12 @@ class SummaryBuilder:
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool,
                       solve_ms: tuple[float, float] | None = None, budget_hits: int = 0,
-                      rejected_packets: int = 0) -> None:
+                      rejected_packets: int = 0, lost_link: bool = False) -> None:
         """One step's telemetry of follower i; ``solve_ms``: (outer, inner) solve times;
         ``budget_hits``: outer variants that ended on their iteration budget;
-        ``rejected_packets``: neighbour packets it dropped as malformed."""
+        ``rejected_packets``: neighbour packets it dropped as malformed; ``lost_link``: it
+        held no fresh prediction of anyone (controller.lost_link in force)."""
+        self.lost_link_steps[i] += int(lost_link)
         self.broadcasts[i] += int(triggered)
         self.fallbacks[i] += int(fallback)
         self.budget_hits[i] += int(budget_hits)
@@ -166,6 +170,7 @@ class SummaryBuilder:
                 "outer_budget_hits": self.budget_hits[i],
                 "clamped_commands": self.clamped_commands[i],
                 "rejected_packets": self.rejected_packets[i],
+                "lost_link_steps": self.lost_link_steps[i],
                 "restarts": self.restarts[i],
                 "deadline_misses": self.deadline_misses[i],
                 "silent_steps": self.silent_steps[i],
@@ -266,6 +271,7 @@ def table(summary: dict) -> str:
     rows.append(("outer budget hits", *[str(f[i].get("outer_budget_hits", 0)) for i in ids]))
     rows.append(("clamped commands", *[str(f[i].get("clamped_commands", 0)) for i in ids]))
     rows.append(("rejected packets", *[str(f[i].get("rejected_packets", 0)) for i in ids]))
+    rows.append(("lost-link steps", *[str(f[i].get("lost_link_steps", 0)) for i in ids]))
     rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)

@@ -24,6 +24,7 @@ EXAMPLES = [
     codec.Inbox(packets=()),
     codec.Clock(t_s=12.4),
     codec.Telemetry(triggered=True, interval=3, fallback=False, budget_hits=2, rejected_packets=1,
+                    lost_link=True,
                     tau=rng.normal(size=5),
                     nu_ref=rng.normal(size=5), disturbance=rng.normal(size=5),
                     solve_ms=np.array([4.2, 0.3]), costs=np.array([5e-4, 6e-4, np.nan])),

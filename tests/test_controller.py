@@ -1,9 +1,12 @@
 """The DRMPC step: triggers, broadcasts, fall-backs."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from leader.path import ReferencePath, leader_packet
+from uuvsim import scenario
 from vehicle import outer
 from vehicle.controller import DrmpcController, in_own_frame
 
@@ -112,3 +115,32 @@ def test_the_leader_packet_is_relayed_down_a_chain(relay):
         np.testing.assert_allclose(ref[0, :3], from_leader.eta[3, :3])
     else:          # UUV1's prediction minus its offset
         np.testing.assert_allclose(ref[0, :3], out.packet.eta[2, :3] - sc.follower(1).offset[:3])
+
+
+@pytest.mark.parametrize("mode", ["extrapolate", "hold", "path"])
+def test_a_lost_link_is_flown_by_the_chosen_behaviour(smoke, mode):
+    """Issue 24, item 4: UUV1 heard the leader's packet of step 0 and then nothing. While the
+    packet is fresh (age <= its interval + T_max) nothing is lost; after, ``lost_link`` is in
+    force: "extrapolate" rolls the old prediction on, "hold" holds its last pose, "path"
+    takes the scenario's leader path."""
+    sc = scenario.with_overrides(smoke)
+    sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, lost_link=mode))
+    c = DrmpcController(sc, 1)
+    path = ReferencePath(sc.leader)
+    packet = leader_packet(path, 0, sc.controller.horizon, sc.dt_s, sc.leader.broadcast_every)
+    assert not c.step(1, np.zeros(5), np.zeros(5), [packet]).lost_link
+    fresh_until = packet.interval + sc.channel.t_max
+    assert not c.lost_link(fresh_until)
+    k = fresh_until + 30          # half a horizon beyond the packet's own
+    assert c.lost_link(k)
+    ref = c.leader_reference(k, 0.0)
+    truth = np.array([path.sample((k + s) * sc.dt_s)[0]
+                      for s in range(sc.controller.horizon + 1)])
+    if mode == "path":
+        np.testing.assert_allclose(ref, truth)
+    elif mode == "hold":
+        np.testing.assert_allclose(ref, np.tile(packet.eta[-1], (len(ref), 1)))
+    else:
+        assert np.all(np.diff(ref[:, 0]) != 0.0)          # still rolling on
+    out = c.step(k, np.zeros(5), np.zeros(5), [])
+    assert out.lost_link

@@ -24,8 +24,8 @@ import msgpack
 import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread);
-#: 7: Health.rejected by cause, the control stream keyed by its sender.
-SCHEMA_VERSION = 7
+#: 7: Health.rejected by cause, the control stream keyed by its sender; 8: Telemetry.lost_link.
+SCHEMA_VERSION = 8
 #: Largest encoded message sent or accepted (bytes). Zenoh (eclipse-zenoh 1.10.2, loopback)
 #: fragments a message above about 48 KB, and a fragmented one sent with BLOCK through the
 #: router stalled the receiving client's link until the router closed it 5 s later (measured,
@@ -137,7 +137,8 @@ class Telemetry:
     solved, or not a trigger; inf: a failed solve); ``budget_hits``: the variants of this
     trigger whose Gauss-Newton iterations were spent before it converged (vehicle.outer);
     ``rejected_packets``: packets of this step's inbox the vehicle dropped as ones the protocol
-    cannot produce (vehicle.neighbours).
+    cannot produce (vehicle.neighbours); ``lost_link``: it held no fresh prediction of anyone
+    it hears (controller.lost_link in force).
     """
 
     KIND: typing.ClassVar[str] = "telemetry"
@@ -146,6 +147,7 @@ class Telemetry:
     fallback: bool
     budget_hits: int
     rejected_packets: int
+    lost_link: bool
     tau: np.ndarray = _array(5)
     nu_ref: np.ndarray = _array(5)
     disturbance: np.ndarray = _array(5)

@@ -118,6 +118,12 @@ class ControllerConfig:
     #: (vehicle.outer, counted as outer_budget_hits): the work of a trigger is bounded.
     outer_iterations: int = 4
     outer_budget: int = 8
+    #: What a follower steers by once it holds no fresh prediction of the leader or of any
+    #: neighbour (issue 24; vehicle.controller.leader_reference): "extrapolate" rolls the last
+    #: one on in a straight line for as long as it hears nothing; "hold" holds its last
+    #: predicted pose beyond its horizon; "path" takes the scenario's leader path
+    #: ([[leader.segments]]) as a mission plan every vehicle carries. README "Choices".
+    lost_link: Literal["extrapolate", "hold", "path"] = "path"
     feso: FesoConfig = field(default_factory=FesoConfig)
 
     def check(self, where: str) -> None:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from leader.path import ReferencePath
 from uuvsim import model
 from uuvsim.codec import Packet
 from uuvsim.scenario import LEADER_ID, Scenario
@@ -58,6 +59,9 @@ class StepOutput:
     #: Neighbour packets of this step's inbox that the protocol cannot produce, dropped
     #: (vehicle.neighbours.NeighbourTable.check).
     rejected_packets: int = 0
+    #: Whether UUV_i held no fresh prediction of anyone it hears (its lost-link behaviour,
+    #: controller.lost_link, is in force); False before the first packet.
+    lost_link: bool = False
 
 
 class DrmpcController:
@@ -93,6 +97,8 @@ class DrmpcController:
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
+        #: The leader's path as a mission plan (controller.lost_link = "path").
+        self.path = ReferencePath(scenario.leader)
         self.started = False
         self.last_problem = None
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
@@ -122,15 +128,27 @@ class DrmpcController:
         out[:, model.PSI] += 2 * math.pi * round((psi - seq[0, model.PSI]) / (2 * math.pi))
         return out
 
+    def lost_link(self, step: int) -> bool:
+        """Whether UUV_i has heard someone but holds no fresh prediction of anyone now."""
+        return bool(self.table.newest) and not any(
+            self.table.fresh(j, step) is not None for j in self.table.newest)
+
     def leader_reference(self, step: int, psi: float) -> np.ndarray | None:
         """eta_0(s), s = 0..N: from the leader's packet when UUV_i hears it (or, with
         ``relay_leader``, holds one relayed by a neighbour), else the mean of the neighbours'
         predictions minus their offsets (docs/architecture.md section 3). Stale packets still
-        serve here (better an old reference than none); None before any packet."""
+        serve here while another is fresh (better an old reference than none); once none is
+        (a lost link), ``controller.lost_link`` decides: the stale ones extrapolated, or their
+        last poses held, or the scenario's leader path. None before any packet."""
+        mode = self.config.lost_link
+        if mode == "path" and self.lost_link(step):
+            return self._align_yaw(np.array([self.path.sample((step + s) * self.dt)[0]
+                                             for s in range(self.n + 1)]), psi)
+        hold = mode == "hold" and self.lost_link(step)
         sources = [LEADER_ID] if LEADER_ID in self.table.newest else sorted(self.table.newest)
         refs = []
         for j in sources:
-            eta, _ = shifted(self.table.newest[j], step, self.n, self.dt)
+            eta, _ = shifted(self.table.newest[j], step, self.n, self.dt, hold=hold)
             refs.append(self._align_yaw(eta - self.offsets[j], psi))
         return np.mean(refs, axis=0) if refs else None
 
@@ -178,7 +196,8 @@ class DrmpcController:
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
                           disturbance=disturbance, solve_ms=(outer_ms, inner_ms), costs=costs,
                           budget_hits=budget_hits,
-                          rejected_packets=self.table.rejected - rejected_before)
+                          rejected_packets=self.table.rejected - rejected_before,
+                          lost_link=self.lost_link(k))
 
     def _disturbance(self) -> np.ndarray:
         """The FESO's estimate as a body force (N, N m; zero without the observer)."""

@@ -48,14 +48,21 @@ def operating_area(scenario) -> tuple[np.ndarray, np.ndarray]:
     return points.min(axis=0) - reach, points.max(axis=0) + reach
 
 
-def shifted(packet: Packet, step: int, length: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(eta(s), s = 0..length, nu(s), s = 0..length) of ``packet`` as seen at ``step``."""
+def shifted(packet: Packet, step: int, length: int, dt: float,
+            hold: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(eta(s), s = 0..length, nu(s), s = 0..length) of ``packet`` as seen at ``step``; beyond
+    its horizon extrapolated (module docstring), or with ``hold`` its last pose held at rest."""
     age = step - packet.sent_step
     if age < 0:
         raise ValueError(f"packet from step {packet.sent_step} used at earlier step {step}")
     n_eta, n_nu = packet.eta.shape[0], packet.nu.shape[0]
     eta = np.empty((length + 1, model.DOF))
     nu = np.empty((length + 1, model.DOF))
+    if hold:
+        eta[:] = packet.eta[np.minimum(np.arange(length + 1) + age, n_eta - 1)]
+        idx = np.arange(length + 1) + age
+        nu[:] = np.where((idx < n_nu)[:, None], packet.nu[np.minimum(idx, n_nu - 1)], 0.0)
+        return eta, nu
     last_nu = packet.nu[-1]
     straight = last_nu.copy()
     straight[model.Q] = straight[model.R] = 0.0
