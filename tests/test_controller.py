@@ -144,3 +144,17 @@ def test_a_lost_link_is_flown_by_the_chosen_behaviour(smoke, mode):
         assert np.all(np.diff(ref[:, 0]) != 0.0)          # still rolling on
     out = c.step(k, np.zeros(5), np.zeros(5), [])
     assert out.lost_link
+
+
+@pytest.mark.parametrize("phase", ["aligned", "staggered"])
+def test_the_staggered_phase_puts_follower_is_first_trigger_at_i_mod_h_max(smoke, phase):
+    """Issue 24, item 3: with the leader's packet at hand from step 1, follower i first
+    triggers at step 1 (aligned) or at step max(1, i mod H_max) (staggered). Smoke's
+    followers 1 and 2 hear the leader."""
+    sc = dataclasses.replace(smoke, controller=dataclasses.replace(smoke.controller,
+                                                                   phase=phase))
+    h_max = sc.controller.h_max
+    for i in (1, 2):
+        outs = _drive(DrmpcController(sc, i), sc, h_max + 2)
+        first = next(k for k, o in enumerate(outs) if o.triggered)
+        assert first == (max(1, i % h_max) if phase == "staggered" else 1), i

@@ -124,6 +124,10 @@ class ControllerConfig:
     #: predicted pose beyond its horizon; "path" takes the scenario's leader path
     #: ([[leader.segments]]) as a mission plan every vehicle carries. README "Choices".
     lost_link: Literal["extrapolate", "hold", "path"] = "path"
+    #: When a follower first triggers after it (re)starts (issue 24): "aligned", at once (the
+    #: paper); "staggered", follower i i mod H_max steps later, so that the fleet's periodic
+    #: phases do not coincide on a shared medium by construction. Rule (20) decides after.
+    phase: Literal["aligned", "staggered"] = "aligned"
     feso: FesoConfig = field(default_factory=FesoConfig)
 
     def check(self, where: str) -> None:

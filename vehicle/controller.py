@@ -60,7 +60,7 @@ class StepOutput:
     #: (vehicle.neighbours.NeighbourTable.check).
     rejected_packets: int = 0
     #: Whether UUV_i held no fresh prediction of anyone it hears (its lost-link behaviour,
-    #: controller.lost_link, is in force); False before the first packet.
+    #: controller.lost_link, is in force; before a first packet only once it is overdue).
     lost_link: bool = False
 
 
@@ -100,6 +100,7 @@ class DrmpcController:
         #: The leader's path as a mission plan (controller.lost_link = "path").
         self.path = ReferencePath(scenario.leader)
         self.started = False
+        self.started_at = 0     # the step of the last (re)start (reset)
         self.last_problem = None
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
                          "outer_solves": 0, "outer_budget_hits": 0}
@@ -115,7 +116,10 @@ class DrmpcController:
         self.tau_prev = np.zeros(model.DOF)
         self.plan_nu: np.ndarray | None = None   # nu*(s | t_k), s = 0..N-1
         self.plan_step = step                    # t_k, the last trigger step
-        self.next_trigger = step
+        # controller.phase: the first trigger at once, or i mod H_max steps later
+        self.next_trigger = step + (self.ident % self.h_max
+                                    if self.config.phase == "staggered" else 0)
+        self.started_at = step
         self.interval = 1
         self.tau_plan: np.ndarray | None = None
         self.started = True
@@ -129,9 +133,12 @@ class DrmpcController:
         return out
 
     def lost_link(self, step: int) -> bool:
-        """Whether UUV_i has heard someone but holds no fresh prediction of anyone now."""
-        return bool(self.table.newest) and not any(
-            self.table.fresh(j, step) is not None for j in self.table.newest)
+        """Whether UUV_i holds no fresh prediction of anyone now: all it has are stale, or it
+        has heard nothing for longer than a first packet can take (the longest interval plus
+        T_max since it started)."""
+        if not self.table.newest:
+            return step - self.started_at > self.table.max_interval + self.table.t_max
+        return not any(self.table.fresh(j, step) is not None for j in self.table.newest)
 
     def leader_reference(self, step: int, psi: float) -> np.ndarray | None:
         """eta_0(s), s = 0..N: from the leader's packet when UUV_i hears it (or, with
@@ -139,7 +146,8 @@ class DrmpcController:
         predictions minus their offsets (docs/architecture.md section 3). Stale packets still
         serve here while another is fresh (better an old reference than none); once none is
         (a lost link), ``controller.lost_link`` decides: the stale ones extrapolated, or their
-        last poses held, or the scenario's leader path. None before any packet."""
+        last poses held, or the scenario's leader path (also once the first packet is overdue).
+        None before any packet otherwise."""
         mode = self.config.lost_link
         if mode == "path" and self.lost_link(step):
             return self._align_yaw(np.array([self.path.sample((step + s) * self.dt)[0]
