@@ -408,7 +408,7 @@ def test_a_members_copies_of_its_telemetry_count_once(tmp_path, supervisors):
     summary is the unattacked run's and the 50 are rejected."""
     clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
     body = codec.encode("vehicle", 1, 0, codec.Telemetry(
-        True, 1, False, 0, 0, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
+        True, 1, False, 0, 0, False, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
         np.full(3, np.nan)))
 
     def attack(s, keys):
@@ -589,7 +589,7 @@ def test_a_members_plausible_lie_moves_only_its_listeners_and_at_their_speed(tmp
     1 in smoke (edges 0->1, 0->2, 1->3): vehicles 1 and 2 fly the unattacked run, and vehicle
     3 follows the lie no faster than eq. 19 lets it (measured over 60 s, seed 5: 12.9 m at the
     end against 0.011 m; a lie of 2000 m is dropped as implausible)."""
-    duration = 20.0
+    duration = 40.0      # vehicle 3 has settled by then (smoke: 35.6 s)
     clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=duration))
     sc = scenario.load("smoke")
     n = sc.controller.horizon
