@@ -355,8 +355,11 @@ def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
     rejected = got["rejected_messages"]
     assert rejected["early"] == 2
     # per answered step the loser of the race, the forged one or the real one: conflicting,
-    # or stale once the step is over
-    assert rejected["conflicting"] + rejected["stale"] == len(sent), (rejected, len(sent))
+    # or stale once the step is over; and where the forged ones let the ocean go on before
+    # vehicle 1 had answered, vehicle 1 fell behind and rejoined (its own to ruin), and the
+    # states and inboxes it then had no use for are stale too. The others are untouched.
+    assert rejected["conflicting"] + rejected["stale"] >= len(sent), (rejected, len(sent))
+    assert f["2"]["membership"] == f["3"]["membership"] == []
 
 
 def test_a_members_commands_stamped_ahead_are_early_and_change_nothing(tmp_path,
