@@ -91,9 +91,14 @@ def _private(path: Path, text: str) -> None:
 
 def read(path: Path) -> tuple[str, str]:
     """(user, password) from a credentials file; ValueError naming the file otherwise."""
+    return _load(path)[0]
+
+
+def _load(path: Path) -> tuple[tuple[str, str], dict]:
+    """(user, password) and the whole map of a credentials file; ValueError naming it."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
-        return str(data["user"]), str(data["password"])
+        return (str(data["user"]), str(data["password"])), data
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise ValueError(f"credentials file {path}: cannot be used ({err})") from None
 
@@ -136,8 +141,7 @@ def take(path: Path) -> tuple[tuple[str, str], str | None]:
     """(user, password) and the Zenoh id to open with (None: any) of a credentials file. A file
     the supervisor handed over is removed once read; a user's own (``<user>.json``) is kept.
     ValueError naming the file if it cannot be used."""
-    login = read(path)
-    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    login, data = _load(path)
     if data.get("handed_over"):
         Path(path).unlink(missing_ok=True)
     zid = data.get("zid")

@@ -91,14 +91,14 @@ class DrmpcController:
         # with relaying, the leader's packets also come inside the neighbours' (any follower
         # may hold one), so its slot is kept even when UUV_i does not hear it directly
         heard = (tuple(sorted({LEADER_ID, *self.senders})) if c.relay_leader else self.senders)
+        #: The leader's path as a mission plan (controller.lost_link = "path").
+        self.path = ReferencePath(scenario.leader)
         self.table = NeighbourTable(heard, scenario.channel.t_max, self.n,
                                     max(c.h_max, scenario.leader.broadcast_every), c.nu_max,
-                                    operating_area(scenario))
+                                    operating_area(scenario, self.path))
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)
-        #: The leader's path as a mission plan (controller.lost_link = "path").
-        self.path = ReferencePath(scenario.leader)
         self.started = False
         self.started_at = 0     # the step of the last (re)start (reset)
         self.last_problem = None

@@ -28,12 +28,14 @@ from uuvsim.codec import Packet
 NU_PLAUSIBLE = 2.0
 
 
-def operating_area(scenario) -> tuple[np.ndarray, np.ndarray]:
+def operating_area(scenario, path: ReferencePath | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """The box (NED x, y, z, m: lowest and highest corner) that every honest predicted pose of
     a run lies in: the leader's path and the followers' start box (or start poses), widened by
     how far a vehicle moving at NU_PLAUSIBLE times its speed bound goes in the run and one
-    horizon beyond it (a current up to the speed bound included)."""
-    path = ReferencePath(scenario.leader)
+    horizon beyond it (a current up to the speed bound included). ``path``: the scenario's
+    leader path, where the caller has it already."""
+    path = ReferencePath(scenario.leader) if path is None else path
     points = [path.sample(k * scenario.dt_s)[0][:3] for k in range(scenario.steps + 1)]
     fleet = scenario.fleet
     for f in fleet.followers:
