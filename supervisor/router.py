@@ -76,7 +76,8 @@ def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     else:
         access.write(folder, access.users(ids, linked=True))
     tls = bus.Tls(*args.tls) if args.tls else None
-    # a router of its own: others may link to it (as access.ROUTER), so it grants that user
+    # every router of this command grants access.ROUTER (others may link to it); ``peers``
+    # are the routers it links to itself, known by their Zenoh ids
     peers = access.known_routers(folder) if args.connect else []
     try:
         session, endpoint = bus.open_router(args.listen, folder,

@@ -257,12 +257,11 @@ class Bus:
                 topics.check(stream, key_id, message)
                 if stream.by_sender and self.keys.sender(str(sample.key_expr)) != (
                         message.role, message.id):
-                    raise codec.CodecError(f"{stream.name}: sender {message.role} "
-                                           f"{message.id} does not match the key (spoofed)")
+                    raise codec.SpoofedError(f"{stream.name}: sender {message.role} "
+                                             f"{message.id} does not match the key (spoofed)")
             except (codec.CodecError, ValueError) as err:
-                text = str(err)
-                self.reject("spoofed" if "(spoofed)" in text else "malformed", stream.name,
-                            text)
+                self.reject("spoofed" if isinstance(err, codec.SpoofedError) else "malformed",
+                            stream.name, str(err))
                 return
             if steps is not None and not steps(message.step):
                 self.reject("early", stream.name, f"step {message.step} beyond the window "

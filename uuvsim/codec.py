@@ -30,9 +30,9 @@ SCHEMA_VERSION = 8
 #: fragments a message above about 48 KB, and a fragmented one sent with BLOCK through the
 #: router stalled the receiving client's link until the router closed it 5 s later (measured,
 #: one message each: 49152, 55000 to 262154 bytes stalled it; 8000 to 49500 arrived, as did one
-#: of 50000). So nobody sends more than this, and the run's router drops a
-#: bigger message at its door (uuvsim.bus.ROUTER_MAX_MESSAGE_BYTES): one member cannot knock
-#: out another's session. The largest honest message is far below it (a few kB).
+#: of 50000). So nobody sends more than this, no receiver takes more, and the run's router
+#: drops a bigger one that reaches it in fragments (uuvsim.bus.ROUTER_MAX_MESSAGE_BYTES): one
+#: member cannot knock out another's session. The largest honest message measured is 5.3 kB.
 MAX_MESSAGE_BYTES = 40 * 1024
 #: Largest number of elements in one array, and of items in one list (a channel report lists
 #: every packet copy settled in a step: a fleet of tens of followers reaches hundreds).
@@ -56,6 +56,11 @@ _all = np.logical_and.reduce
 
 class CodecError(ValueError):
     """A message that cannot be decoded or does not follow its schema."""
+
+
+class SpoofedError(CodecError):
+    """A message whose envelope names a sender that the key it came on does not allow (the key
+    is what the router authenticated): counted as ``spoofed``, not ``malformed``."""
 
 
 def _array(*shape: int | None, finite: bool = True):

@@ -194,10 +194,9 @@ class Liveness:
         with self.mailbox.cond:
             key = (role, ident)
             self._pid[key] = pid
-            tokens = self._tokens.setdefault(key, set())
-            before = bool(tokens)
-            tokens.intersection_update({t for t in tokens if self._counts(key, t)})
-            self._settle(key, before)
+            tokens = self._tokens.get(key, set())
+            self._tokens[key] = {t for t in tokens if self._counts(key, t)}
+            self._settle(key, bool(tokens))
 
     def _settle(self, key: tuple[str, int], before: bool) -> None:
         if before and not self._tokens[key]:

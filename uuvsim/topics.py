@@ -157,17 +157,17 @@ def sender_role(stream: Stream, ident: int | None) -> str | None:
 
 def check(stream: Stream, ident: int | None, message: codec.Message) -> None:
     """Raises CodecError unless ``message`` may travel on ``stream``: its kind, and a sender
-    (role and id) that the key it came on, which the router authenticated, allows. The
-    ``spoofed`` ones (a sender other than the key's) say so in their text."""
+    (role and id) that the key it came on, which the router authenticated, allows
+    (codec.SpoofedError where it does not)."""
     if not isinstance(message.body, stream.kind):
         raise codec.CodecError(f"{stream.name}: kind {message.kind!r} does not belong here")
     if message.role not in stream.roles:
-        raise codec.CodecError(f"{stream.name}: role {message.role!r} may not send here "
+        raise codec.SpoofedError(f"{stream.name}: role {message.role!r} may not send here "
                                f"(spoofed)")
     role = sender_role(stream, ident)
     if role is not None and message.role != role:
-        raise codec.CodecError(f"{stream.name}/{ident}: role {message.role!r} where the key "
+        raise codec.SpoofedError(f"{stream.name}/{ident}: role {message.role!r} where the key "
                                f"is {role!r}'s (spoofed)")
     if ident is not None and message.id != ident:
-        raise codec.CodecError(f"{stream.name}/{ident}: sender id {message.id} does not "
+        raise codec.SpoofedError(f"{stream.name}/{ident}: sender id {message.id} does not "
                                f"match the key (spoofed)")
