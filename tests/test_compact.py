@@ -36,9 +36,10 @@ def test_a_plan_comes_back_within_half_a_unit(seed):
     codec = compact.CompactCodec(N, DT, DNU_MAX)
     p = _plan(np.random.default_rng(seed))
     frame = codec.encode(p)
-    n_corrections = (len(frame) - compact.size(N)) // 10
-    assert len(frame) == compact.size(N, corrections=n_corrections)
-    assert compact.size(N) == 107
+    # 38 bytes and the moves: at most 8 bits each (random plans use most of them), 10 a
+    # correction
+    assert compact.size(N) == 38 + 70 == 108
+    assert compact.size(N, moves=0) <= len(frame) <= compact.size(N, corrections=N)
     q = codec.decode(frame, p.sent_step + 4)
     assert (q.sender, q.sent_step, q.interval, q.leader) == (p.sender, p.sent_step, p.interval,
                                                              None)
@@ -68,7 +69,7 @@ def test_the_leader_reference_and_a_relayed_one():
     for k in list(range(0, 7500, 97)) + list(range(3915, 3930)):   # and across the corner
         lp = leader_packet(path, k, N, DT)
         frame = codec.encode(lp)
-        corrected += len(frame) > compact.size(N)
+        corrected += bool(frame[4] & 0x04)   # the flags byte: bit 2, corrections follow
         q = codec.decode(frame, k + 2)
         worst = max(worst, np.abs(q.eta - lp.eta).max())
     # the path is not f1 of its own nu: near the spiral's end (t = 785.4 s = step 3927) its
@@ -79,9 +80,60 @@ def test_the_leader_reference_and_a_relayed_one():
     lp = leader_packet(path, 198, N, DT)
     relayed = Packet(follower.sender, 200, 3, follower.eta, follower.nu, leader=lp)
     frame = codec.encode(relayed)
-    assert len(frame) >= compact.size(N, relay=True) == 214
+    assert len(frame) == len(codec.encode(follower)) + len(codec.encode(lp))
     q = codec.decode(frame, 205)
     assert q.leader is not None and q.leader.sent_step == lp.sent_step and q.leader.sender == 0
+
+
+def _settled_plan(interval: int, moves: np.ndarray) -> Packet:
+    """A plan held over ``interval`` steps whose later moves are ``moves`` (units of
+    dnu_max / 126, one row per step H..N-1), eta by f1 so that no correction is needed."""
+    lsb = DNU_MAX / compact.DELTA_STEPS
+    dnu = np.zeros((N - 1, 5))
+    dnu[interval - 1:] = moves * lsb
+    nu = np.vstack([[0.5, 0.0, 0.0, 0.0, 0.01], np.zeros((N - 1, 5))])
+    nu[0] = np.rint(nu[0] / compact.VELOCITY_LSB) * compact.VELOCITY_LSB
+    nu[1:] = nu[0] + np.cumsum(dnu, axis=0)
+    eta = np.zeros((N + 1, 5))
+    eta[0] = [12.0, -3.0, 20.0, 0.0, 1.0]
+    for s in range(N):
+        eta[s + 1] = model.euler_eta(eta[s], nu[s], DT)
+    return Packet(3, 400, interval, eta, nu)
+
+
+def test_held_moves_are_left_out_and_small_moves_take_few_bits():
+    codec = compact.CompactCodec(N, DT, DNU_MAX)
+    still = _settled_plan(5, np.zeros((N - 5, 5), dtype=int))
+    assert len(codec.encode(still)) == compact.size(N, moves=0) == 38
+    rng = np.random.default_rng(7)
+    small = _settled_plan(5, rng.integers(-1, 2, size=(N - 5, 5)))   # within +-1 unit: 2 bits
+    frame = codec.encode(small)
+    widths = [compact._width(col) for col in (small.nu[5:] - small.nu[4:-1]).T]
+    assert max(widths) <= 2
+    assert len(frame) <= compact.size(N, moves=N - 5, width=2) == 38 + 13
+    q = codec.decode(frame, 402)
+    # lossless: the receiver has the plan's nu exactly (its moves are whole units)
+    np.testing.assert_allclose(q.nu, small.nu, atol=1e-12)
+    np.testing.assert_allclose(q.eta, small.eta, atol=compact.CORRECTION_THRESHOLD_M)
+    # a plan not held (a move inside its interval) sends every move
+    moved = _settled_plan(5, np.zeros((N - 5, 5), dtype=int))
+    nu = moved.nu.copy()
+    nu[2:, 0] += 3 * DNU_MAX[0] / compact.DELTA_STEPS
+    open_loop = Packet(3, 400, 5, moved.eta, nu)
+    assert len(codec.encode(open_loop)) > 38
+    np.testing.assert_allclose(codec.decode(codec.encode(open_loop), 400).nu, nu, atol=1e-9)
+
+
+@pytest.mark.parametrize("widths", [[0, 0, 0, 0, 0], [1, 2, 3, 8, 0], [8, 8, 8, 8, 8]])
+def test_moves_pack_and_unpack(widths):
+    rng = np.random.default_rng(sum(widths))
+    moves = np.stack([rng.integers(-(1 << (w - 1)), 1 << (w - 1), size=9) if w
+                      else np.zeros(9, dtype=int) for w in widths], axis=1)
+    raw = compact._pack(moves, widths)
+    assert len(raw) == (9 * sum(widths) + 7) // 8
+    back, at = compact._unpack(raw, 0, 9, widths)
+    assert at == len(raw)
+    np.testing.assert_array_equal(back, moves)
 
 
 def test_what_does_not_fit_is_refused():
@@ -99,6 +151,14 @@ def test_what_does_not_fit_is_refused():
         codec.decode(codec.encode(p)[:-1], 2000)
     with pytest.raises(compact.CompactError, match="left over"):
         codec.decode(codec.encode(p) + b"\0", 2000)
+    bad = bytearray(codec.encode(p))
+    bad[4] |= 0x80
+    with pytest.raises(compact.CompactError, match="unknown bits"):
+        codec.decode(bytes(bad), 2000)
+    bad = bytearray(codec.encode(p))
+    bad[37] = 0xF0                                     # the fifth move width: 15 bits
+    with pytest.raises(compact.CompactError, match="at most 8 bits"):
+        codec.decode(bytes(bad), 2000)
 
 
 def test_the_float64_packet_size():
