@@ -190,4 +190,9 @@ def summary_section(t: ChannelTotals) -> dict:
             "mean_delay_steps": t.delay_sum / t.delivered if t.delivered else None,
             "max_delay_steps": t.delay_max if t.delivered else None,
             "mean_packet_bytes": t.bytes_sent / t.transmissions if t.transmissions else None,
-            "max_rebuilt_error_m": t.rebuilt_error_m, "max_rebuilt_error_rad": t.rebuilt_error_rad}
+            "max_rebuilt_error_m": t.rebuilt_error_m, "max_rebuilt_error_rad": t.rebuilt_error_rad,
+            # the medium (acoustic model): the airtime offered by the nodes (the sum over nodes
+            # of airtime x frames per second), the share of time it was busy, the MACs' counts
+            "offered_load": t.offered_s / t.elapsed_s if t.elapsed_s else None,
+            "airtime_use": t.busy_s / t.elapsed_s if t.elapsed_s else None,
+            "rescheduled": t.rescheduled, "backoffs": t.backoffs}

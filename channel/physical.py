@@ -3,14 +3,42 @@
 Every node (the leader UUV_0 and the followers) is a half-duplex modem on one shared medium.
 Time is continuous (s, from the run's start); step k begins at k T.
 
-- **Sending.** A broadcast made at step k goes on air at k T under ``aloha`` (plus a uniform
-  jitter in [0, jitter_s] from the sender's own generator), or at the start of the sender's next
-  slot under ``tdma`` (slots of ``slot_s`` in the order leader, followers by id). A modem sends
-  one frame at a time: a frame still waiting for the air when its sender makes a newer one is
-  replaced by it (``superseded``: a prediction is worth only its newest version); a frame made
-  while the previous one is on air waits for its end. It occupies the medium for its airtime,
-  preamble + 8 bytes / bit rate (channel.acoustics.airtime_s); its bytes are the compact frame's
-  (uuvsim.compact) or, with ``channel.packet = "float64"``, the float64 packet's.
+- **Sending.** A broadcast made at step k goes on air by the medium access ``mac``:
+
+  - ``aloha``: at k T (plus a uniform jitter in [0, jitter_s] from the sender's own generator);
+  - ``tdma``: at the start of the sender's next slot (slots of ``slot_s`` in the order leader,
+    followers by id);
+  - ``reservation`` (self-organising TDMA, as AIS's, ITU-R M.1371): time in slots of
+    ``slot_s`` from t = 0 (by default as many as fit a settled plan's frame into H_max
+    control periods; :data:`SETTLED_MOVE_BITS`); a frame takes as many slots as its airtime
+    plus the guard needs, and carries :data:`RESERVATION_BYTES` more: the slots of its
+    sender's next frame, chosen when it goes on air among the runs free in the sender's slot
+    map from the step of its next broadcast on (k + its interval: H* for a follower,
+    ``broadcast_every`` for the leader) that would still end by T_max steps after that
+    frame's stamp: one of the first :data:`RESERVATION_CANDIDATES` free, at random; where
+    every such run is claimed, the least recently claimed. A node's slot map holds only what
+    its own modem decoded: the reservations of the frames it received (a frame the graph
+    does not carry to it too: any modem decodes any frame it hears; the virtual leader's
+    modem listens for its map). A frame is sent in its reservation where the map still has
+    it free, else in a run chosen the same way (``rescheduled``), as is a node's first frame;
+  - ``csma``: the node senses the medium at its own position a random 0..2^F - 1 slots after
+    the frame is made (or its previous frame ends; slots of ``slot_s``, by default
+    :data:`CSMA_SLOT_S`; F = :data:`CSMA_FIRST_EXPONENT`):
+    busy while any other frame's sound is there, from its start + range / c to its end +
+    range / c (a frame is heard only once its sound has arrived). Busy: once the sound it
+    hears has passed, it waits a random 0..2^(n + B) - 1 slots (n the busy senses so far, B =
+    :data:`CSMA_BUSY_EXPONENT`, n + B at most :data:`CSMA_MAX_EXPONENT`; ``backoffs``) and
+    senses again; a frame whose next try would end later than T_max steps after its stamp is
+    dropped, each of its copies ``late``.
+
+  The medium accesses of ``reservation`` and ``csma`` run in time order, event by event, over
+  the step just gone at the next ``deliver`` (every frame that can start before a time is known
+  by then). A modem sends one frame at a time: a frame still waiting for the air when its
+  sender makes a newer one is replaced by it (``superseded``: a prediction is worth only its
+  newest version); a frame made while the previous one is on air waits for its end. It
+  occupies the medium for its airtime, preamble + 8 bytes / bit rate
+  (channel.acoustics.airtime_s); its bytes are the compact frame's (uuvsim.compact) or, with
+  ``channel.packet = "float64"``, the float64 packet's.
 - **Propagation.** To every other follower within ``range_limit_m`` (range at step k: a
   vehicle moves millimetres while a frame travels), it arrives after range / c (Mackenzie, at
   the mean depth of the two ends) and is received over [t_tx + r / c, t_tx + r / c + airtime],
@@ -30,7 +58,12 @@ Time is continuous (s, from the run's start); step k begins at k T.
 Every draw comes from per-link generators (channel.core.link_rng) in a fixed number per packet
 (fading on every link, then burst, bit errors and loss on the graph's links) and per
 node (jitter), so the run is a pure function of (scenario, seed), whatever the order the
-packets of a step are submitted in.
+packets of a step are submitted in; the medium accesses ``reservation`` and ``csma`` draw from
+generators of their own (uuvsim.seeds.MAC), so they leave every other draw as it was.
+
+The summary's channel section gives the offered load (the airtime handed to the modems per
+second of the run: the sum over nodes of airtime x frames per second) and the airtime use (the
+share of the time a frame was on air somewhere).
 """
 
 from __future__ import annotations
@@ -50,6 +83,36 @@ from uuvsim.scenario import LEADER_ID, Scenario
 
 #: Tolerance (s) when a time falls on a step boundary.
 TIME_EPS = 1e-9
+#: What a ``reservation`` frame adds: its sender's next slots, a u16 (12 bits: the offset in
+#: slots from this frame's first slot; 4 bits: how many slots).
+RESERVATION_BYTES = 2
+RESERVATION_OFFSET_LIMIT = 4095
+RESERVATION_SLOTS_LIMIT = 15
+#: A ``reservation`` or ``csma`` slot (by default) fits a settled plan's frame: the held moves
+#: of an interval of H_max left out, every move sent within +-1 unit (2 bits), no correction,
+#: and a reservation (frames of sim2 after its approach: 45-50 bytes, README "Acoustic
+#: channel"); a longer frame takes more slots.
+SETTLED_MOVE_BITS = 2
+#: CSMA's binary exponential backoff: a frame first senses the medium 0..2^F - 1 slots after
+#: it is made (F the first exponent: nodes that trigger in the same step would otherwise all
+#: find it free at once), and after its n-th busy sense, once the sound it hears has passed,
+#: 0..2^(n + B) - 1 slots later (B the busy exponent; n + B at most the last). Measured on
+#: sim2-acoustic (README "Acoustic channel"): larger windows trade collisions for late frames.
+CSMA_FIRST_EXPONENT = 5
+CSMA_BUSY_EXPONENT = 2
+CSMA_MAX_EXPONENT = 7
+#: CSMA's backoff slot (s) by default: of the slots measured on sim2-acoustic over 300 s (30,
+#: 10, 5 and 2 ms, each with its best exponents), 5 ms delivered most (README "Acoustic
+#: channel"): about the sound's time over sim2's 5-10 m spacing.
+CSMA_SLOT_S = 0.005
+#: A reservation is drawn at random among this many free runs, the earliest ones (AIS's
+#: candidate set has at least 4 slots): the first free one, taken by every node alike, keeps
+#: nodes that trigger in the same step in the same slot, where none of them ever hears the
+#: others' reservations. A fresh draw for every frame rather than AIS's keeping of a slot for
+#: 3-7 frames: two nodes that collided keep colliding while they keep their slots (neither hears
+#: the other), and the nodes that missed both reservations pile in; 8 rather than 4 parts the
+#: nodes that choose at once where sim2's fleet turns its corner (README "Acoustic channel").
+RESERVATION_CANDIDATES = 8
 
 
 @dataclass
@@ -59,6 +122,22 @@ class _Transmission:
     start: float
     end: float
     receptions: list[_Reception] = field(default_factory=list)
+
+
+@dataclass
+class _Frame:
+    """A broadcast handed to a ``reservation`` or ``csma`` modem and not on air yet."""
+
+    sender: int
+    packet: Packet             # what its receivers rebuild
+    n_bytes: int
+    airtime: float
+    #: When it goes on air (reservation: its slot's start) or next senses the medium (csma).
+    time: float
+    #: reservation: its first slot and how many it takes; csma: the busy senses so far.
+    slot: int = 0
+    slots: int = 1
+    attempts: int = 0
 
 
 @dataclass
@@ -81,6 +160,12 @@ class _Reception:
     #: What the receiver gets if the copy arrives: only graph links carry one, until the
     #: copy's fate is settled.
     packet: Packet | None = None
+    #: ``reservation``: the slots (first, count) the frame reserves, whether the receiver's
+    #: slot map has taken the copy in yet, and for a copy the graph does not carry the chance
+    #: that its bits are in error (the graph's copies drew theirs: ``lost``).
+    reserved: tuple[int, int] | None = None
+    heard: bool = True
+    error_rate: float = 0.0
 
     @property
     def pending(self) -> bool:
@@ -106,12 +191,24 @@ class PhysicalChannel(Channel):
                        for e in links if e in self.edges}
         self.noise_db = (acoustics.noise_psd_db(cfg.frequency_khz, cfg.shipping, cfg.wind_m_s)
                          + 10.0 * math.log10(cfg.bandwidth_hz))
-        # TDMA slots fit a frame with one correction of eta (most have none; one that needs
-        # more overruns its slot, and the overrun is on the medium like any other)
-        longest = compact_size(scenario.controller.horizon, scenario.controller.relay_leader,
-                               corrections=1)
-        self.slot_s = cfg.slot_s or (acoustics.airtime_s(longest, cfg.bit_rate, cfg.preamble_s)
-                                     + cfg.guard_s)
+        c = scenario.controller
+        if cfg.slot_s:
+            self.slot_s = cfg.slot_s
+        elif cfg.mac == "tdma":
+            # TDMA slots fit the longest frame with one correction (most have none; one that
+            # needs more overruns its slot, and the overrun is on the medium like any other)
+            longest = compact_size(c.horizon, c.relay_leader, corrections=1)
+            self.slot_s = acoustics.airtime_s(longest, cfg.bit_rate, cfg.preamble_s) + cfg.guard_s
+        elif cfg.mac == "csma":
+            self.slot_s = CSMA_SLOT_S
+        else:   # reservation (and aloha, which has no slots)
+            # as many slots as fit a settled plan's frame into H_max control periods (a whole
+            # number per broadcast interval of a settled fleet)
+            settled = compact_size(c.horizon, c.relay_leader, moves=c.horizon - c.h_max,
+                                   width=SETTLED_MOVE_BITS) + RESERVATION_BYTES
+            need = acoustics.airtime_s(settled, cfg.bit_rate, cfg.preamble_s) + cfg.guard_s
+            period = c.h_max * scenario.dt_s
+            self.slot_s = period / max(1, math.floor(period / need + TIME_EPS))
         self.frame_s = self.slot_s * len(self.nodes)
         self._positions: dict[int, np.ndarray] = {}
         self._step = -1
@@ -120,10 +217,25 @@ class PhysicalChannel(Channel):
         self._last: dict[int, _Transmission] = {}
         self._receptions: list[_Reception] = []
         self._transmissions: list[_Transmission] = []
+        #: The time (s) up to which the medium's busy time is counted.
+        self._busy_mark = 0.0
+        #: reservation and csma: each node's frame waiting for the air, and their generators;
+        #: reservation: each node's slot map (slot -> (the node that claimed it, when the claim
+        #: was heard)) and its own reservation for its next frame (first slot, count).
+        self._waiting: dict[int, _Frame] = {}
+        self.mac_rngs = {j: seeds.rng(scenario.seed, seeds.MAC, j) for j in self.nodes}
+        self._heard_rngs: dict[tuple[int, int], np.random.Generator] = {}
+        self._claims: dict[int, dict[int, tuple[int, float]]] = {j: {} for j in self.nodes}
+        self._reserved: dict[int, tuple[int, int]] = {}
 
     @property
     def in_flight(self) -> int:
-        return sum(1 for r in self._receptions if r.pending)
+        """Copies on the graph's links not settled yet (those of waiting frames included)."""
+        waiting = sum(len(self._edges_of(f.sender)) for f in self._waiting.values())
+        return sum(1 for r in self._receptions if r.pending) + waiting
+
+    def _edges_of(self, j: int) -> list[int]:
+        return [i for i in self.scenario.follower_ids if (j, i) in self.edges]
 
     def set_positions(self, k: int, positions: dict[int, np.ndarray]) -> None:
         missing = [i for i in self.scenario.follower_ids if i not in positions]
@@ -147,31 +259,61 @@ class PhysicalChannel(Channel):
             raise ValueError(f"submit at step {k}: set_positions({k}, ...) first")
         cfg, j = self.cfg, packet.sender
         received, n_bytes = self.carry(packet)
+        if cfg.mac == "reservation":
+            n_bytes += RESERVATION_BYTES
         airtime = acoustics.airtime_s(n_bytes, cfg.bit_rate, cfg.preamble_s)
+        self._count(offered_s=airtime)
         t_made = k * self.dt
+        if cfg.mac in ("reservation", "csma"):
+            waiting = self._waiting.pop(j, None)
+            if waiting is not None:   # replaced: the newer frame may take its slots
+                self._drop(waiting, "superseded", k)
+                if cfg.mac == "reservation":
+                    self._reserved[j] = (waiting.slot, waiting.slots)
+            frame = _Frame(j, received, n_bytes, airtime, self._free_at(j, t_made))
+            if cfg.mac == "csma":
+                first = int(self.mac_rngs[j].integers(2 ** CSMA_FIRST_EXPONENT))
+                frame.time += first * self.slot_s
+            else:
+                frame.slots = self.slots_for(airtime)
+                frame.slot = self._first_slot(frame)
+                frame.time = frame.slot * self.slot_s
+            self._waiting[j] = frame
+            return
         start = t_made
         if cfg.mac == "aloha" and cfg.jitter_s > 0:
             start += cfg.jitter_s * self.node_rngs[j].random()
         last = self._last.get(j)
         if last is not None and last.start > t_made + TIME_EPS:   # not on air yet: replaced
             self._supersede(last, k)
-        # one frame at a time: after the end of the node's frame on air, if any
-        start = max([start, *(t.end for t in self._transmissions if t.sender == j)])
+        start = max(start, self._free_at(j, start))
         if cfg.mac == "tdma":
             start = self.slot_start(j, start)
-        tx = _Transmission(j, packet.sent_step, start, start + airtime)
+        self._launch(k, j, received, n_bytes, start, airtime)
+
+    def _free_at(self, j: int, t: float) -> float:
+        """The first time at or after ``t`` that ``j``'s modem is not sending (one frame at a
+        time: after the end of its frame on air, if any)."""
+        return max([t, *(x.end for x in self._transmissions if x.sender == j)])
+
+    def _launch(self, k: int, j: int, received: Packet, n_bytes: int, start: float,
+                airtime: float, reserved: tuple[int, int] | None = None) -> None:
+        """Puts a frame of ``j`` on air at ``start`` (s): its copies to every follower, and to
+        the virtual leader's modem for its slot map under ``reservation``."""
+        tx = _Transmission(j, received.sent_step, start, start + airtime)
         self._last[j] = tx
         self._transmissions.append(tx)
         self._count(transmissions=1, bytes_sent=n_bytes)
         bits = 8 * n_bytes
-        tx.receptions = [self._reception(k, tx, i, received, bits)
-                         for i in self.scenario.follower_ids if i != j]
+        listeners = [i for i in self.nodes if i != j
+                     and (i != LEADER_ID or self.cfg.mac == "reservation")]
+        tx.receptions = [self._reception(k, tx, i, received, bits, reserved) for i in listeners]
         self._receptions.extend(tx.receptions)
 
-    def _reception(self, k: int, tx: _Transmission, i: int, received: Packet,
-                   bits: int) -> _Reception:
+    def _reception(self, k: int, tx: _Transmission, i: int, received: Packet, bits: int,
+                   reserved: tuple[int, int] | None) -> _Reception:
         cfg, j = self.cfg, tx.sender
-        rng = self.rngs[(j, i)]
+        rng = self.rngs[(j, i)] if i != LEADER_ID else self._heard_rng(j, i)
         a, b = self._positions[j], self._positions[i]
         r = float(np.linalg.norm(a - b))
         fade = cfg.fading_sigma_db * rng.standard_normal()
@@ -186,17 +328,30 @@ class PhysicalChannel(Channel):
         audible = r <= cfg.range_limit_m
         edge = (j, i) in self.edges
         lost = not audible
+        ber = acoustics.bit_error_rate(
+            acoustics.eb_n0_from_snr(10.0 ** (snr / 10.0), cfg.bandwidth_hz, cfg.bit_rate),
+            cfg.modulation)
+        error_rate = acoustics.packet_error_rate(ber, bits)
         if edge:
             self._count(sent=1)
             burst = self.bursts[(j, i)].lost(rng)
-            ber = acoustics.bit_error_rate(
-                acoustics.eb_n0_from_snr(10.0 ** (snr / 10.0), cfg.bandwidth_hz, cfg.bit_rate),
-                cfg.modulation)
-            bit_errors = rng.random() < acoustics.packet_error_rate(ber, bits)
+            bit_errors = rng.random() < error_rate
             dropped = rng.random() < self.loss
             lost = lost or burst or bit_errors or dropped or self.down(k, j, i)
+        elif self.down(k, j, i):
+            lost = True
+        mapped = reserved is not None
         return _Reception(j, i, tx.sent_step, start, end, level, snr, r, edge, audible, lost,
-                          due, received if edge else None)
+                          due, received if edge else None, reserved, heard=not mapped,
+                          error_rate=error_rate)
+
+    def _heard_rng(self, j: int, i: int) -> np.random.Generator:
+        """The generator of what ``i``'s modem decodes of ``j``'s frames off the graph (its
+        slot map; and the virtual leader's fading)."""
+        rng = self._heard_rngs.get((j, i))
+        if rng is None:
+            rng = self._heard_rngs[(j, i)] = seeds.rng(self.scenario.seed, seeds.MAC, j, i)
+        return rng
 
     def _supersede(self, tx: _Transmission, k: int) -> None:
         """Takes ``tx`` off the air before it started: its copies never happen."""
@@ -224,6 +379,9 @@ class PhysicalChannel(Channel):
     def deliver(self, k: int) -> tuple[dict[int, list[Packet]], list[Delivery], list[LinkEvent]]:
         """The packets due at step k per receiver, what was delivered, and every event settled
         since the last call."""
+        now = k * self.dt
+        if self.cfg.mac in ("reservation", "csma"):
+            self._run_access(max(k - 1, 0), now)
         due = sorted((r for r in self._receptions if r.pending and r.due <= k),
                      key=lambda r: (r.due, r.sender, r.receiver, r.sent_step))
         out: dict[int, list[Packet]] = {}
@@ -237,14 +395,179 @@ class PhysicalChannel(Channel):
                 out.setdefault(r.receiver, []).append(r.packet)
                 deliveries.append(Delivery(r.sender, r.receiver, k - r.sent_step))
             r.packet = None   # settled
-        self._prune(k * self.dt)
+        self._count_busy(now)
+        self._prune(now)
         return out, deliveries, self.take_events()
+
+    def _count_busy(self, now: float) -> None:
+        """Adds the time up to ``now`` that some frame was on air (every frame that starts
+        before ``now`` is known by the time of deliver)."""
+        spans = sorted((max(t.start, self._busy_mark), min(t.end, now))
+                       for t in self._transmissions if t.end > self._busy_mark and t.start < now)
+        busy, reach = 0.0, self._busy_mark
+        for a, b in spans:
+            a = max(a, reach)
+            if b > a:
+                busy, reach = busy + b - a, b
+        self._count(busy_s=busy)
+        self._busy_mark = max(self._busy_mark, now)
+        self._counts["elapsed_s"] = self._busy_mark
 
     def _prune(self, now: float) -> None:
         """Forgets receptions and transmissions that can no longer overlap an unsettled copy:
         those that ended before the earliest unsettled copy starts and before ``now`` (every
-        later transmission goes on air after it)."""
-        horizon = min([now, *(r.start for r in self._receptions if r.pending)])
-        self._receptions = [r for r in self._receptions if r.pending or r.end > horizon]
+        later transmission goes on air after it). A copy a slot map has not taken in yet is
+        unsettled too."""
+        horizon = min([now, *(r.start for r in self._receptions
+                              if r.pending or not r.heard)])
+        self._receptions = [r for r in self._receptions
+                            if r.pending or not r.heard or r.end > horizon]
         self._transmissions = [t for t in self._transmissions
                                if t.end > horizon or t is self._last.get(t.sender)]
+
+    # --- medium access: reservation and csma -----------------------------------------------
+
+    def slots_for(self, airtime: float) -> int:
+        """How many ``reservation`` slots a frame of ``airtime`` (s) takes, its guard included."""
+        return max(1, math.ceil((airtime + self.cfg.guard_s) / self.slot_s - TIME_EPS))
+
+    def _deadline(self, sent_step: int) -> float:
+        """The latest time (s) a frame stamped ``sent_step`` may end and still be on time."""
+        return (sent_step + self.t_max) * self.dt
+
+    def _free(self, j: int, first: int, n: int) -> bool:
+        """Whether slots first..first+n-1 are free in ``j``'s slot map (no claim of another)."""
+        claims = self._claims[j]
+        return all(claims.get(x, (j,))[0] == j for x in range(first, first + n))
+
+    def _claimed_when(self, j: int, first: int, n: int) -> float:
+        """When ``j`` last heard a claim of slots first..first+n-1 (-inf: never)."""
+        claims = self._claims[j]
+        return max((claims[x][1] for x in range(first, first + n) if x in claims),
+                   default=-math.inf)
+
+    def _pick(self, j: int, first: int, last: int, n: int) -> int:
+        """A run of n slots starting in first..last for ``j``: one of the first
+        :data:`RESERVATION_CANDIDATES` free in its map, drawn at random; where none is free,
+        the least recently claimed (the first of those)."""
+        candidates = range(first, max(first, last) + 1)
+        free = [x for x in candidates if self._free(j, x, n)][:RESERVATION_CANDIDATES]
+        if free:
+            return free[int(self.mac_rngs[j].integers(len(free)))]
+        return min(candidates, key=lambda x: self._claimed_when(j, x, n))
+
+    def _first_slot(self, frame: _Frame) -> int:
+        """The first slot of a waiting ``reservation`` frame: its sender's reservation where
+        the sender's map still has it free, else (counted as rescheduled; or with no
+        reservation to honour) a free run chosen as a reservation is, within T_max of the
+        stamp."""
+        j, n = frame.sender, frame.slots
+        first = math.ceil(frame.time / self.slot_s - TIME_EPS)
+        last = self._last_start(frame.packet.sent_step, n)
+        reserved = self._reserved.pop(j, None)
+        if reserved is not None and reserved[0] >= first:
+            if self._free(j, reserved[0], n):
+                return reserved[0]
+            self._count(rescheduled=1)
+        return self._pick(j, first, last, n)
+
+    def _last_start(self, stamp: int, n: int) -> int:
+        """The last slot a run of n slots may start in and still end within T_max steps of
+        ``stamp``."""
+        return math.floor((self._deadline(stamp) - n * self.slot_s) / self.slot_s + TIME_EPS)
+
+    def _next_reservation(self, frame: _Frame) -> tuple[int, int] | None:
+        """What the ``reservation`` frame going on air reserves for its sender's next one:
+        a run of as many slots chosen by _pick from the step of its next broadcast (the stamp
+        plus the interval) on, ending by T_max steps after that. None where it cannot be
+        carried."""
+        j, n = frame.sender, frame.slots
+        p = frame.packet
+        stamp = p.sent_step + p.interval
+        first = max(self._slot_of(stamp), frame.slot + n)
+        choice = self._pick(j, first, self._last_start(stamp, n), n)
+        if choice - frame.slot > RESERVATION_OFFSET_LIMIT or n > RESERVATION_SLOTS_LIMIT:
+            return None
+        self._reserved[j] = (choice, n)
+        return choice, n
+
+    def _slot_of(self, step: int) -> int:
+        """The first slot at or after step ``step``'s start."""
+        return math.ceil(step * self.dt / self.slot_s - TIME_EPS)
+
+    def _run_access(self, k: int, until: float) -> None:
+        """Runs ``reservation`` or ``csma`` up to ``until`` (s), in time order: every waiting
+        frame whose time comes goes on air (or senses the medium), and every copy whose end
+        comes is taken into its receiver's slot map; a copy ending when a frame starts is
+        heard first. ``k``: the step whose positions are known (ranges)."""
+        while True:
+            frame = min((f for f in self._waiting.values() if f.time < until - TIME_EPS),
+                        key=lambda f: (f.time, f.sender), default=None)
+            t = math.inf if frame is None else frame.time
+            heard = [r for r in self._receptions
+                     if not r.heard and r.end <= min(t, until) + TIME_EPS]
+            for r in sorted(heard, key=lambda r: (r.end, r.sender, r.receiver)):
+                self._hear(r)
+            if frame is None:
+                return
+            if self.cfg.mac == "reservation":
+                del self._waiting[frame.sender]
+                reserved = self._next_reservation(frame)
+                self._launch(k, frame.sender, frame.packet, frame.n_bytes, frame.time,
+                             frame.airtime, reserved)
+            else:
+                self._sense(k, frame)
+
+    def _hear(self, r: _Reception) -> None:
+        """Takes the reservation of copy ``r`` into its receiver's slot map where its modem
+        decoded it: in range, not lost, not deaf, not collided (a copy the graph does not
+        carry draws its bit errors here)."""
+        r.heard = True
+        deaf, collided = self._overlaps(r)
+        if r.lost or deaf or collided or r.reserved is None:
+            return
+        if not r.edge and self._heard_rng(r.sender, r.receiver).random() < r.error_rate:
+            return
+        first, n = r.reserved
+        claims = self._claims[r.receiver]
+        for x in range(first, first + n):
+            claims[x] = (r.sender, r.end)
+        now = math.floor(r.end / self.slot_s)
+        for x in [x for x in claims if x < now]:   # past slots
+            del claims[x]
+
+    def _sense(self, k: int, frame: _Frame) -> None:
+        """CSMA: ``frame``'s sender senses the medium at its time; free: on air; busy: a
+        backoff, or dropped as late where the next try would end after T_max steps."""
+        j, t = frame.sender, frame.time
+        here = self._positions[j]
+        cfg = self.cfg
+        busy_until = -math.inf   # when the last sound it hears now has passed it
+        for x in self._transmissions:
+            if x.sender == j or x.start > t:
+                continue
+            r = float(np.linalg.norm(self._positions[x.sender] - here))
+            if r > cfg.range_limit_m:
+                continue
+            delay = r / acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt,
+                                              max(0.0, (here[2] + self._positions[x.sender][2])
+                                                  / 2.0))
+            if x.start + delay <= t + TIME_EPS and t < x.end + delay - TIME_EPS:
+                busy_until = max(busy_until, x.end + delay)
+        if busy_until == -math.inf:
+            del self._waiting[j]
+            self._launch(k, j, frame.packet, frame.n_bytes, t, frame.airtime)
+            return
+        self._count(backoffs=1)
+        frame.attempts += 1
+        window = 2 ** min(frame.attempts + CSMA_BUSY_EXPONENT, CSMA_MAX_EXPONENT)
+        frame.time = busy_until + int(self.mac_rngs[j].integers(window)) * self.slot_s
+        if frame.time + frame.airtime > self._deadline(frame.packet.sent_step) + TIME_EPS:
+            del self._waiting[j]
+            self._drop(frame, "late", k + 1)
+
+    def _drop(self, frame: _Frame, outcome: str, k: int) -> None:
+        """Settles every graph copy of a frame that never went on air (superseded, or late)."""
+        for i in self._edges_of(frame.sender):
+            self._count(sent=1)
+            self._settle(frame.sender, i, frame.packet.sent_step, outcome, k)

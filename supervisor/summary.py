@@ -221,6 +221,10 @@ def channel_text(ch: dict) -> str:
     if ch.get("mean_delay_steps") is not None:
         text += (f"; delay mean {ch['mean_delay_steps']:.2f} max {ch['max_delay_steps']} "
                  f"steps, {ch['mean_packet_bytes']:.0f} B per packet")
+    if ch.get("offered_load") is not None:
+        mac = ", ".join(f"{ch[k]} {k}" for k in ("rescheduled", "backoffs") if ch.get(k))
+        text += (f"; medium: offered {ch['offered_load']:.0%}, busy {ch['airtime_use']:.0%}"
+                 f"{f' ({mac})' if mac else ''}")
     return text
 
 

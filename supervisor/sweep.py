@@ -15,10 +15,12 @@ writes into ``--out``:
 - ``sweep.parquet`` and ``sweep.csv``: one row per case of the grid (the parameters, the seed,
   broadcasts per follower, the max and RMS error after 30 s, the settle time, the channel's
   shares of copies delivered / lost / collided / half-duplex / late / superseded, its mean and
-  max delay, mean packet bytes and the compact frame's rebuilt error, wall time);
+  max delay, mean packet bytes and the compact frame's rebuilt error, the offered load and
+  airtime use of the medium, the followers' lost-link steps, wall time);
 - ``pareto.png`` / ``.svg``: broadcasts against the max error, the non-dominated cases joined,
-  with the paper's Table 1 point marked when the runs are as long as Simulation 2's
-  (needs matplotlib, the ``report`` extra).
+  with the paper's Table 1 point marked when the runs are as long as Simulation 2's, and with
+  the acoustic model ``airtime.png`` / ``.svg``: the medium's airtime use against the max
+  error (needs matplotlib, the ``report`` extra).
 """
 
 from __future__ import annotations
@@ -136,6 +138,7 @@ def row(record: dict) -> dict:
         "rms_error_m": None if None in rms else math.sqrt(sum(r * r for r in rms) / len(rms)),
         "settle_time_s": max(v["settle_time_s"] for v in f.values()),
         "solver_fallbacks": sum(v["solver_fallbacks"] for v in f.values()),
+        "lost_link_steps": sum(v.get("lost_link_steps", 0) for v in f.values()),
         **_channel_columns(s["channel"]),
         "wall_s": record["wall_s"], "trajectory_sha256": s["trajectory_sha256"],
     }
@@ -145,7 +148,7 @@ def row(record: dict) -> dict:
 CHANNEL_SHARES = ("delivered", "lost", "collided", "half_duplex", "late", "superseded")
 #: ... and those copied as they are (None in a case recorded before they existed).
 CHANNEL_VALUES = ("mean_delay_steps", "max_delay_steps", "mean_packet_bytes",
-                  "max_rebuilt_error_m")
+                  "max_rebuilt_error_m", "offered_load", "airtime_use")
 
 
 def _channel_columns(ch: dict) -> dict:
@@ -287,16 +290,24 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
-def plot(table: pa.Table, keys: list[str], folder: Path) -> list[Path]:
-    """pareto.png and .svg: broadcasts per follower against max error, one point per case."""
+#: The figures of a sweep: (file name, the x column, its axis label); max error is the y.
+FIGURES = (("pareto", "broadcasts_mean", "broadcasts per follower (mean over the fleet)"),
+           ("airtime", "airtime_use", "airtime use (share of the time a frame is on air)"))
+
+
+def plot(table: pa.Table, keys: list[str], folder: Path, name: str = "pareto",
+         x: str = "broadcasts_mean", xlabel: str = FIGURES[0][2]) -> list[Path]:
+    """<name>.png and .svg: column ``x`` against max error, one point per case, and the
+    Pareto front (less of x, smaller error); nothing where no case has both."""
     import matplotlib
     from matplotlib.figure import Figure
 
     data = table.to_pydict()
-    ok = [n for n, e in enumerate(data["max_error_m"]) if e is not None]
+    ok = [n for n, e in enumerate(data["max_error_m"])
+          if e is not None and data[x][n] is not None]
     if not ok:
         return []
-    points = [(data["broadcasts_mean"][n], data["max_error_m"][n]) for n in ok]
+    points = [(data[x][n], data["max_error_m"][n]) for n in ok]
     labels = [", ".join(f"{k.rsplit('.', 1)[-1]}={data[k][n]}" for k in keys) for n in ok]
     fig = Figure(figsize=(9.0, 6.0), layout="constrained")
     ax = fig.add_subplot()
@@ -311,13 +322,14 @@ def plot(table: pa.Table, keys: list[str], folder: Path) -> list[Path]:
             drawstyle="steps-post",
             ls=":", label="Pareto front")
     steps = set(data["steps"])
-    if steps == {7500}:     # as long as the paper's Simulation 2: its Table 1 is comparable
+    # as long as the paper's Simulation 2: its Table 1 is comparable
+    if steps == {7500} and x == "broadcasts_mean":
         paper = summary_mod.PAPER_TABLE1_BROADCASTS
         bound = summary_mod.PAPER_ERROR_BOUND_M["sim2"]
         ax.scatter([sum(paper) / len(paper)], [bound], marker="*", s=220, color="k",
                    label=f"paper: Table 1 ({min(paper)}-{max(paper)}), bound {bound} m")
     ax.set_yscale("log")
-    ax.set_xlabel("broadcasts per follower (mean over the fleet)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(f"max formation error after {summary_mod.SETTLE_S:g} s (m)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize="small", loc="best")
@@ -325,7 +337,7 @@ def plot(table: pa.Table, keys: list[str], folder: Path) -> list[Path]:
                  f"({len(ok)} cases)")
     written = []
     for fmt in ("png", "svg"):
-        path = folder / f"pareto.{fmt}"
+        path = folder / f"{name}.{fmt}"
         fig.savefig(path, dpi=110)
         written.append(path)
     return written
@@ -365,20 +377,21 @@ def main(argv=None) -> None:
                     f"(run the same command to resume)\n")
     table = write_tables(records, args.out)
     try:
-        figures = plot(table, keys, args.out)
+        figures = [f for name, x, label in FIGURES
+                   for f in plot(table, keys, args.out, name, x, label)]
     except ImportError:
         figures = []
         print("pareto plot skipped: needs matplotlib (pip install -e '.[report]')",
               file=sys.stderr)
     print(_text(table, keys))
-    print(f"sweep folder: {args.out} (sweep.parquet, sweep.csv"
-          f"{', pareto.png' if figures else ''})")
+    pngs = "".join(f", {f.name}" for f in figures if f.suffix == ".png")
+    print(f"sweep folder: {args.out} (sweep.parquet, sweep.csv{pngs})")
 
 
 def _text(table: pa.Table, keys: list[str]) -> str:
     data = table.to_pydict()
     head = [*keys, "seed", "broadcasts", "max err m", "rms err m", "settled s", "delivered",
-            "delay", "bytes", "wall s"]
+            "late", "delay", "bytes", "airtime", "lost link", "wall s"]
     lines = []
     for n in range(table.num_rows):
         lines.append([*(str(data[k][n]) for k in keys), str(data["seed"][n]),
@@ -387,8 +400,11 @@ def _text(table: pa.Table, keys: list[str]) -> str:
                       summary_mod.cell(data["rms_error_m"][n], ".4f"),
                       f"{data['settle_time_s'][n]:.1f}",
                       summary_mod.cell(data["delivered_share"][n], ".1%"),
+                      summary_mod.cell(data["late_share"][n], ".1%"),
                       summary_mod.cell(data["mean_delay_steps"][n], ".2f"),
                       summary_mod.cell(data["mean_packet_bytes"][n], ".0f"),
+                      summary_mod.cell(data["airtime_use"][n], ".1%"),
+                      str(data["lost_link_steps"][n]),
                       f"{data['wall_s'][n]:.1f}"])
     widths = [max(len(r[c]) for r in [head, *lines]) for c in range(len(head))]
     return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(r, widths, strict=True))

@@ -18,6 +18,23 @@ from tests.test_integration import SAME
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.parametrize("mac", ["reservation", "csma"])
+def test_smoke_acoustic_with_each_new_mac_through_processes_equals_in_process(tmp_path, mac):
+    """The medium accesses run event by event inside the channel: the channel process and the
+    in-process runner take the same decisions."""
+    setting = ("--set", f"channel.acoustic.mac={mac}")
+    with ThreadPoolExecutor(2) as pool:
+        runs = pool.submit(_up, tmp_path / "processes", "--scenario", "smoke-acoustic",
+                           "--duration", "30", "--no-record", *setting)
+        b = _up(tmp_path / "in-process", "--scenario", "smoke-acoustic", "--duration", "30",
+                "--in-process", "--no-record", *setting)
+        a = runs.result()
+    assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
+    ch = a["channel"]
+    assert ch["delivered"] > 0.5 * ch["sent"]
+    assert 0 < ch["airtime_use"] <= ch["offered_load"]
+
+
 def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
     with ThreadPoolExecutor(2) as pool:   # the two runs at once
         runs = pool.submit(_up, tmp_path / "processes", "--scenario", "smoke-acoustic",
@@ -31,7 +48,8 @@ def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
     # ALOHA on one medium: the followers trigger in step with each other and the leader
     assert ch["collided"] > 0 and ch["half_duplex"] > 0
     assert ch["delivered"] + ch["dropped"] <= ch["sent"]
-    assert 107 <= ch["mean_packet_bytes"] < 117      # few corrections (uuvsim.compact)
+    # 38 bytes and the plan's moves, packed (uuvsim.compact): the approach's moves are wide
+    assert 38 < ch["mean_packet_bytes"] < 108
     assert 1 <= ch["mean_delay_steps"] <= ch["max_delay_steps"] <= 5
     # the series' deliveries are the channel's
     series = pq.read_table(tmp_path / "processes" / "series.parquet")

@@ -13,7 +13,7 @@ from channel import acoustics
 from channel.core import make
 from channel.physical import PhysicalChannel
 from leader.path import ReferencePath
-from uuvsim import compact, scenario
+from uuvsim import compact, model, scenario
 from uuvsim.codec import Packet
 
 N = 15
@@ -24,8 +24,23 @@ def _scenario(**acoustic):
     return scenario.load("smoke-acoustic", settings)
 
 
-def _packet(sender, step):
-    return Packet(sender, step, 1, np.zeros((N + 1, 5)), np.zeros((N, 5)))
+#: A plan whose every move is wide (100 units of dnu_max / 126 up and down, the yaw rate's 60):
+#: its compact frame is 38 + 69 = 107 bytes, 0.198 s at 4800 bit/s (uuvsim.compact).
+_UNITS = np.array([100, 100, 100, 100, 60])
+_NU = (np.arange(N) % 2)[:, None] * _UNITS * (
+    np.asarray(scenario.load("smoke-acoustic").controller.dnu_max) / compact.DELTA_STEPS)
+_ETA = np.zeros((N + 1, 5))
+for _s in range(N):
+    _ETA[_s + 1] = model.euler_eta(_ETA[_s], _NU[_s], 0.2)
+FRAME_BYTES = 107
+
+
+def _packet(sender, step, interval=1):
+    """A plan of wide moves; with ``interval`` > 1 a held plan whose velocity is constant (its
+    frame: 38 bytes, 0.083 s; under reservation one slot)."""
+    if interval > 1:
+        return Packet(sender, step, interval, np.zeros((N + 1, 5)), np.zeros((N, 5)))
+    return Packet(sender, step, interval, _ETA, _NU)
 
 
 def _leader_at(sc, k):
@@ -38,21 +53,22 @@ def _near(sc, k, ranges: dict[int, float]) -> dict[int, np.ndarray]:
     return {i: p0 + np.array([0.0, r, 0.0]) for i, r in ranges.items()}
 
 
-def _step(ch, k, positions, senders) -> list:
-    """deliver(k), then the broadcasts of ``senders`` at step k; returns deliver's events."""
+def _step(ch, k, positions, senders, interval=1) -> list:
+    """deliver(k), then the broadcasts of ``senders`` at step k (each announcing its next in
+    ``interval`` steps); returns deliver's events."""
     events = ch.deliver(k)[2]
     ch.set_positions(k, positions)
     for j in senders:
-        ch.submit(k, _packet(j, k))
+        ch.submit(k, _packet(j, k, interval))
     return events
 
 
-def _run(ch, sc, steps, schedule, ranges=None):
+def _run(ch, sc, steps, schedule, ranges=None, interval=1):
     """Runs ``steps`` steps; ``schedule(k)`` gives the senders of step k. All events."""
     ranges = ranges or {1: 10.0, 2: 20.0, 3: 30.0}
     events = []
     for k in range(steps):
-        events += _step(ch, k, _near(sc, k, ranges), schedule(k))
+        events += _step(ch, k, _near(sc, k, ranges), schedule(k), interval)
     return events
 
 
@@ -72,7 +88,7 @@ def test_a_packet_occupies_the_medium_for_its_airtime_and_arrives_with_its_last_
     ch.set_positions(0, _near(sc, 0, {1: 300.0, 2: 20.0, 3: 30.0}))
     ch.submit(0, _packet(0, 0))
     tx = ch._last[0]
-    airtime = acoustics.airtime_s(compact.size(N), cfg.bit_rate, cfg.preamble_s)
+    airtime = acoustics.airtime_s(FRAME_BYTES, cfg.bit_rate, cfg.preamble_s)
     assert airtime == pytest.approx(0.02 + 107 * 8 / 4800)
     assert tx.end - tx.start == pytest.approx(airtime)
     c = acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt, _leader_at(sc, 0)[2])
@@ -85,7 +101,7 @@ def test_a_packet_occupies_the_medium_for_its_airtime_and_arrives_with_its_last_
     (e,) = [e for e in events if e.receiver == 1]
     assert e.outcome == "delivered" and e.delay == math.ceil(end / sc.dt_s) == 2
     assert e.range_m == pytest.approx(300.0)
-    assert ch.totals().bytes_sent == 107 and ch.totals().transmissions == 1
+    assert ch.totals().bytes_sent == FRAME_BYTES and ch.totals().transmissions == 1
 
 
 def test_a_link_beyond_the_range_limit_delivers_nothing():
@@ -106,7 +122,7 @@ def test_weak_signal_loses_packets_by_bit_errors():
     (snr,) = {round(e.snr_db, 6) for e in events if (e.sender, e.receiver) == (0, 1)}
     ber = acoustics.bit_error_rate(acoustics.eb_n0_from_snr(
         10 ** (snr / 10), cfg.bandwidth_hz, cfg.bit_rate), "bpsk")
-    per = acoustics.packet_error_rate(ber, 8 * compact.size(N))
+    per = acoustics.packet_error_rate(ber, 8 * FRAME_BYTES)
     assert 0.5 < per < 0.99
     assert far.count("lost") / len(far) == pytest.approx(per, abs=0.06)
     assert near.count("delivered") == len(near) == 200
@@ -148,14 +164,14 @@ def test_tdma_waits_for_the_slot_and_nothing_collides():
     sc = _scenario(mac="tdma")
     ch = make(sc)
     slot = ch.slot_s
-    # a frame with one correction of eta (117 bytes), and the guard
-    assert slot == pytest.approx(acoustics.airtime_s(117, 4800, 0.02) + 0.01)
+    # the longest frame with one correction of eta (120 bytes), and the guard
+    assert slot == pytest.approx(acoustics.airtime_s(120, 4800, 0.02) + 0.01)
     # follower 2 is the third node (leader, 1, 2, 3): its slot starts at 2 slots in the frame
     assert ch.slot_start(2, 0.0) == pytest.approx(2 * slot)
     assert ch.slot_start(2, 2 * slot + 1e-3) == pytest.approx(2 * slot + 4 * slot)
     events = _run(ch, sc, 200, lambda k: (0, 1, 2, 3) if k % 5 == 0 else ())
     # no two nodes on air at once; a trigger that just missed its slot waits up to a frame
-    # (4 x 0.225 s) and may then be late (0.9 + 0.198 s > T_max = 1 s)
+    # (4 x 0.23 s) and may then be late (0.92 + 0.198 s > T_max = 1 s)
     outcomes = [e.outcome for e in events]
     assert set(outcomes) <= {"delivered", "late"}
     assert outcomes.count("delivered") > 0.7 * len(outcomes)
@@ -252,3 +268,103 @@ def test_a_late_broadcast_goes_on_air_when_handed_over_and_ages_from_its_stamp()
             assert ch._last[0].start == pytest.approx(5 * sc.dt_s)
     assert [(e.sent_step, e.outcome, e.delay) for e in events if e.receiver == 1] == [
         (3, "delivered", 4)]   # on air at 1.0 s, last bit at 1.0 + 0.198 + 0.007 s: due 7, age 4
+
+
+# --- medium access: reservation and csma -----------------------------------------------------
+
+def _claims_of(ch, node, sender):
+    return sorted(x for x, (who, _) in ch._claims[node].items() if who == sender)
+
+
+def test_a_reservation_is_honoured_by_every_node_that_heard_it():
+    sc = _scenario(mac="reservation")
+    ch = make(sc)
+    # every node talks every 5 steps (the leader's broadcast_every, the followers' H_max), the
+    # followers each in a step of their own
+    events = _run(ch, sc, 400, lambda k: [j for j in (0, 1, 2, 3) if k % 5 == j], interval=5)
+    # each node heard the others' reservations: a claim of every other node in its map (the
+    # virtual leader's modem listens for its map too)
+    for i in (0, 1, 2, 3):
+        for j in {0, 1, 2, 3} - {i}:
+            assert _claims_of(ch, i, j), (i, j)
+    # and chose around them: once the maps are built, no two frames overlap anywhere
+    frames = sorted((t.start, t.end) for t in ch._transmissions)
+    assert all(b[0] >= a[1] - 1e-9 for a, b in zip(frames, frames[1:], strict=False))
+    steady = [e.outcome for e in events if e.sent_step >= 100]
+    assert steady and set(steady) == {"delivered"}
+    # a frame takes whole slots: eight to H_max periods by default, and its guard fits
+    assert ch.slot_s == pytest.approx(5 * sc.dt_s / 8)
+    assert ch.slots_for(acoustics.airtime_s(38 + 2, 4800, 0.02)) == 1
+    assert ch.slots_for(acoustics.airtime_s(FRAME_BYTES + 2, 4800, 0.02)) == 2
+    assert ch.totals().bytes_sent == ch.totals().transmissions * (38 + 2)
+
+
+def test_a_node_that_heard_nothing_of_a_reservation_may_collide_with_it():
+    # follower 3 is 1200 m from followers 1 and the leader (beyond the 1000 m range limit):
+    # a hidden terminal. Follower 2 sits between and hears both.
+    sc = _scenario(mac="reservation")
+    ch = make(sc)
+    ranges = {1: 10.0, 2: 600.0, 3: 1200.0}
+    events = _run(ch, sc, 600, lambda k: (0, 1, 3) if k % 5 == 0 else (), ranges, interval=5)
+    # 3 never heard 1 (nor 1 heard 3): neither has a claim of the other
+    assert not _claims_of(ch, 3, 1) and not _claims_of(ch, 1, 3)
+    # so their frames overlap in time, and at 2, which hears both, they collide
+    at_2 = _outcomes(events, (0, 2)) + _outcomes(events, (1, 2))
+    assert "collided" in at_2
+    # where every node hears every other, the same traffic has no collision once the maps hold
+    ch = make(sc)
+    events = _run(ch, sc, 600, lambda k: (0, 1, 3) if k % 5 == 0 else (), interval=5)
+    assert "collided" not in [e.outcome for e in events if e.sent_step >= 200]
+
+
+def _sense_at(ch, node, t):
+    """Hands ``node`` a frame that senses the medium at ``t`` (s) and lets it sense once."""
+    from channel.physical import _Frame
+    frame = _Frame(node, _packet(node, 0), FRAME_BYTES, 0.198, t)
+    ch._waiting[node] = frame
+    ch._sense(0, frame)
+    return frame
+
+
+def test_csma_defers_on_a_busy_medium_only_after_the_propagation_delay():
+    sc = _scenario(mac="csma")
+    ch = make(sc)
+    cfg = sc.channel.acoustic
+    ch.set_positions(0, _near(sc, 0, {1: 10.0, 2: 750.0, 3: 30.0}))
+    ch._launch(0, 0, _packet(0, 0), FRAME_BYTES, 0.0, 0.198)     # the leader on air at t = 0
+    c = acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt, 5.0)
+    delay = 750.0 / c                                             # ~0.5 s to follower 2
+    # before the sound arrives, 2 hears a free medium and sends (and will collide)
+    _sense_at(ch, 2, 0.5 * delay)
+    assert ch._last[2].start == pytest.approx(0.5 * delay) and 2 not in ch._waiting
+    assert ch.totals().backoffs == 0
+    # once it has arrived, 3 (30 m: 20 ms) hears it busy and backs off past its end
+    frame = _sense_at(ch, 3, 0.1)
+    assert ch.totals().backoffs == 1 and 3 in ch._waiting
+    assert frame.time >= 0.198 + 30.0 / c - 1e-9
+
+
+def test_csma_backoff_never_makes_a_frame_later_than_t_max_without_counting_it():
+    sc = _scenario(mac="csma")
+    ch = make(sc)
+    # everyone at once every 6 steps (none replaces its own waiting frame): four frames of
+    # 0.198 s and their backoffs do not all fit in T_max = 1 s
+    events = _run(ch, sc, 600, lambda k: (0, 1, 2, 3) if k % 6 == 0 else ())
+    t = ch.totals()
+    assert t.backoffs > 0 and t.late > 0 and t.superseded == 0
+    # every copy sent is settled or still in flight, and nothing is delivered late
+    assert t.sent == t.delivered + t.dropped + ch.in_flight
+    assert all(e.delay <= sc.channel.t_max for e in events if e.outcome == "delivered")
+    # and every frame that went on air ended within T_max steps of its stamp
+    assert all(x.end <= (x.sent_step + sc.channel.t_max) * sc.dt_s + 1e-9
+               for x in ch._transmissions)
+
+
+def test_the_medium_counts_offered_load_and_busy_time():
+    sc = _scenario()
+    ch = make(sc)
+    _run(ch, sc, 51, lambda k: (0,) if k % 5 == 0 else ())   # 11 frames, deliver(50) last
+    t = ch.totals()
+    assert t.elapsed_s == pytest.approx(49 * sc.dt_s + sc.dt_s)
+    assert t.offered_s == pytest.approx(11 * acoustics.airtime_s(FRAME_BYTES, 4800, 0.02))
+    assert t.busy_s == pytest.approx(10 * acoustics.airtime_s(FRAME_BYTES, 4800, 0.02))

@@ -240,6 +240,15 @@ class ChannelTotals:
     delay_max: int = 0
     rebuilt_error_m: float = 0.0
     rebuilt_error_rad: float = 0.0
+    #: The acoustic model's medium: seconds of frames handed to the modems (offered), seconds
+    #: the medium was busy somewhere (the union of every frame on air), and the seconds of the
+    #: run these cover; reservation frames sent elsewhere than in their reserved slots, CSMA
+    #: senses that found the medium busy.
+    offered_s: float = 0.0
+    busy_s: float = 0.0
+    elapsed_s: float = 0.0
+    rescheduled: int = 0
+    backoffs: int = 0
 
     @property
     def dropped(self) -> int:

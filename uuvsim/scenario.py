@@ -212,11 +212,17 @@ class AcousticConfig:
     #: when it is at least ``capture_db`` above every other ("capture").
     collisions: Literal["destroy", "capture"] = "destroy"
     capture_db: float = 6.0
-    #: Medium access: "aloha" sends at the trigger (plus a uniform jitter in [0, jitter_s] s,
-    #: per node); "tdma" gives every node (leader first, then followers by id) a slot of
-    #: ``slot_s`` (0: the airtime of a compact frame with one correction, plus ``guard_s``) in
-    #: a repeating frame, and a packet waits for its node's next slot.
-    mac: Literal["aloha", "tdma"] = "aloha"
+    #: Medium access (channel.physical): "aloha" sends at the trigger (plus a uniform jitter in
+    #: [0, jitter_s] s, per node); "tdma" gives every node (leader first, then followers by id)
+    #: a slot of ``slot_s`` (0: the airtime of the longest compact frame with one correction,
+    #: plus ``guard_s``) in a repeating frame, and a packet waits for its node's next slot;
+    #: "reservation" (self-organising, as AIS): time in slots of ``slot_s`` (0: the airtime of
+    #: a settled plan's frame with its reservation, plus ``guard_s``), every frame reserves
+    #: the slots of its sender's next one, every node keeps a map of the reservations it heard;
+    #: "csma": a node sends when it hears the medium free at its own position, else backs off
+    #: a random number of slots of ``slot_s`` (0: channel.physical.CSMA_SLOT_S), binary
+    #: exponential.
+    mac: Literal["aloha", "tdma", "reservation", "csma"] = "aloha"
     jitter_s: float = 0.0
     slot_s: float = 0.0
     guard_s: float = 0.01
@@ -241,8 +247,9 @@ class AcousticConfig:
                                 f"would never move)")
         if self.jitter_s and self.mac != "aloha":
             raise ScenarioError(f"{where}.jitter_s: only for mac = \"aloha\"")
-        if self.slot_s and self.mac != "tdma":
-            raise ScenarioError(f"{where}.slot_s: only for mac = \"tdma\"")
+        if self.slot_s and self.mac == "aloha":
+            raise ScenarioError(f"{where}.slot_s: only for a slotted mac (tdma, reservation, "
+                                f"csma)")
 
 
 @dataclass(frozen=True)

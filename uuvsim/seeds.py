@@ -21,6 +21,10 @@ CURRENT = 3
 LINKS = 3
 #: channel.physical: each node's own draws, the ALOHA jitter (ids: the node).
 NODES = 4
+#: channel.physical: the medium access of "reservation" and "csma": each node's choices and
+#: backoffs (ids: the node), and whether a frame the graph does not carry was decoded by a
+#: node's modem for its slot map (ids: sender, receiver).
+MAC = 12
 #: supervisor.margin: the perturbed starts of the trigger-margin measurement (no ids).
 MARGIN_STARTS = 11
 
