@@ -286,7 +286,7 @@ class PhysicalChannel(Channel):
         last = self._last.get(j)
         if last is not None and last.start > t_made + TIME_EPS:   # not on air yet: replaced
             self._supersede(last, k)
-        start = max(start, self._free_at(j, start))
+        start = self._free_at(j, start)
         if cfg.mac == "tdma":
             start = self.slot_start(j, start)
         self._launch(k, j, received, n_bytes, start, airtime)
@@ -320,9 +320,7 @@ class PhysicalChannel(Channel):
         level = (cfg.source_level_db
                  - acoustics.transmission_loss_db(r, cfg.frequency_khz, cfg.spreading) + fade)
         snr = level - self.noise_db - cfg.implementation_loss_db
-        c = acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt,
-                                  max(0.0, (a[2] + b[2]) / 2.0))
-        start = tx.start + r / c
+        start = tx.start + self._travel_s(a, b)
         end = start + (tx.end - tx.start)
         due = max(k + 1, math.ceil(end / self.dt - TIME_EPS))
         audible = r <= cfg.range_limit_m
@@ -344,6 +342,14 @@ class PhysicalChannel(Channel):
         return _Reception(j, i, tx.sent_step, start, end, level, snr, r, edge, audible, lost,
                           due, received if edge else None, reserved, heard=not mapped,
                           error_rate=error_rate)
+
+    def _travel_s(self, a: np.ndarray, b: np.ndarray) -> float:
+        """How long sound takes from position a to b (m, NED): range / c, Mackenzie's c at the
+        mean depth of the two."""
+        cfg = self.cfg
+        c = acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt,
+                                  max(0.0, (a[2] + b[2]) / 2.0))
+        return float(np.linalg.norm(a - b)) / c
 
     def _heard_rng(self, j: int, i: int) -> np.random.Generator:
         """The generator of what ``i``'s modem decodes of ``j``'s frames off the graph (its
@@ -546,12 +552,10 @@ class PhysicalChannel(Channel):
         for x in self._transmissions:
             if x.sender == j or x.start > t:
                 continue
-            r = float(np.linalg.norm(self._positions[x.sender] - here))
-            if r > cfg.range_limit_m:
+            there = self._positions[x.sender]
+            if float(np.linalg.norm(there - here)) > cfg.range_limit_m:
                 continue
-            delay = r / acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt,
-                                              max(0.0, (here[2] + self._positions[x.sender][2])
-                                                  / 2.0))
+            delay = self._travel_s(there, here)
             if x.start + delay <= t + TIME_EPS and t < x.end + delay - TIME_EPS:
                 busy_until = max(busy_until, x.end + delay)
         if busy_until == -math.inf:

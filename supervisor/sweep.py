@@ -312,11 +312,11 @@ def plot(table: pa.Table, keys: list[str], folder: Path, name: str = "pareto",
     fig = Figure(figsize=(9.0, 6.0), layout="constrained")
     ax = fig.add_subplot()
     groups = sorted(set(labels))
-    cmap = matplotlib.colormaps["tab10"]
+    cmap = matplotlib.colormaps["tab10" if len(groups) <= 10 else "tab20"]
     for g, label in enumerate(groups):
         xs = [p[0] for p, lab in zip(points, labels, strict=True) if lab == label]
         ys = [p[1] for p, lab in zip(points, labels, strict=True) if lab == label]
-        ax.scatter(xs, ys, color=cmap(g % 10), s=30, label=label or "cases")
+        ax.scatter(xs, ys, color=cmap(g % cmap.N), s=30, label=label or "cases")
     front = pareto_front(points)
     ax.plot([points[n][0] for n in front], [points[n][1] for n in front], color="0.4", lw=1.0,
             drawstyle="steps-post",

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -48,6 +49,9 @@ def test_the_grid_is_every_combination(swept):
         (1.5, 0), (1.5, 1), (3.0, 0), (3.0, 1)]
     assert (out / "sweep.csv").read_text().count("\n") == 5
     assert (out / "pareto.png").stat().st_size > 1000
+    assert not (out / "airtime.png").exists()       # the paper's channel has no medium
+    assert {r["airtime_use"] for r in rows} == {None}
+    assert {r["lost_link_steps"] for r in rows} == {0}
     assert len({r["trajectory_sha256"] for r in rows}) == 4      # four different runs
 
 
@@ -143,3 +147,16 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path):
     done = _supervisor("sweep", "--duration", "1", "--cluster", "tcp://127.0.0.1:1",
                        "--out", str(tmp_path / "x"))
     assert done.returncode == 2 and "cannot reach the scheduler" in done.stderr
+
+
+def test_the_airtime_figure_plots_max_error_against_airtime_use(tmp_path):
+    table = pa.table({"max_error_m": [0.02, 0.5, None, 0.03], "airtime_use": [0.7, 0.4, 0.5, None],
+                      "steps": [7500] * 4, "scenario": ["sim2-acoustic"] * 4,
+                      "channel.acoustic.mac": ["reservation", "aloha", "tdma", "csma"]})
+    name, x, label = sweep.FIGURES[1]
+    written = sweep.plot(table, ["channel.acoustic.mac"], tmp_path, name, x, label)
+    assert [p.name for p in written] == ["airtime.png", "airtime.svg"]
+    assert "airtime use" in (tmp_path / "airtime.svg").read_text()
+    # a case with no airtime (or no error) is left out; with none at all, no figure
+    assert sweep.plot(table.slice(2, 1), ["channel.acoustic.mac"], tmp_path / "none", name, x,
+                      label) == []

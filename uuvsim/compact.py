@@ -70,7 +70,7 @@ _NU0 = struct.Struct("<5h")
 _RELAY = 0x01
 _HELD = 0x02
 _CORRECTED = 0x04
-#: Bits of a move's width field, and the widest move (int8).
+#: Bytes of the five 4-bit move widths, and the widest move (bits: an int8).
 _WIDTH_BYTES = 3
 MOVE_BITS = 8
 _POSE_LSB = np.array([POSITION_LSB_M] * 3 + [ANGLE_LSB_RAD] * 2)
