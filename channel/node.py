@@ -73,6 +73,7 @@ def run(args, scenario: Scenario, log) -> int:
         for i in ids:
             b.publish(topics.INBOX, i, start, codec.Inbox(packets=()))
         timeout = node.START_TIMEOUT_S
+        positions: dict[int, object] = {}   # each follower's last pose heard (real time)
         for k in range(start, scenario.steps):
             window.advance(k)
 
@@ -86,9 +87,14 @@ def run(args, scenario: Scenario, log) -> int:
                     lambda k=k: clock["step"] >= k or bool(stop), node.START_TIMEOUT_S):
                 log.warning("step %d: no clock from the ocean within %.0f s", k,
                             node.START_TIMEOUT_S)
-            # The ocean sends the states of step k before anyone can broadcast in it.
-            if needs_positions and not mailbox.wait(lambda k=k: bool(stop) or all(
-                    mailbox.has(topics.STATE, i, k) for i in ids), timeout):
+            # The ocean sends the states of step k before anyone can broadcast in it. In real
+            # time a state may come later than a tick: wait for it until the ocean's next tick
+            # (or, that missing too, as long as at the start: the ocean is gone).
+            def positioned(k=k) -> bool:
+                return bool(stop) or all(mailbox.has(topics.STATE, i, k) for i in ids) or (
+                    args.realtime and mailbox.has(topics.CLOCK, None, k + 1))
+            if needs_positions and not mailbox.wait(
+                    positioned, node.START_TIMEOUT_S if args.realtime else timeout):
                 log.error("step %d: no state of every follower from the ocean", k)
                 return 1
             if not mailbox.wait(ready, timeout):
@@ -104,7 +110,17 @@ def run(args, scenario: Scenario, log) -> int:
                 return 0
             timeout = args.deadline
             if needs_positions:
-                channel.set_positions(k, {i: mailbox.take(topics.STATE, i, k) for i in ids})
+                states = {i: mailbox.take(topics.STATE, i, k) for i in ids}
+                late = [i for i, eta in states.items() if eta is None]
+                if late:   # real time only (lockstep waited for all): the last known poses
+                    if not positions:
+                        log.error("step %d: no state of %s from the ocean yet", k, late)
+                        return 1
+                    log.warning("step %d: no state of %s before the ocean's next tick: "
+                                "their poses of an earlier step", k, late)
+                    states.update({i: positions[i] for i in late})
+                positions = states
+                channel.set_positions(k, positions)
             node.report_health(b, k)
             for j in senders:
                 # In lockstep step k's broadcast only (a vehicle that was dropped may still

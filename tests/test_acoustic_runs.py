@@ -88,3 +88,15 @@ def test_the_compact_frame_leaves_the_formation_as_it_was(tmp_path):
             assert abs(f[key] - g[key]) <= bound, (i, key, f[key], g[key])
     assert compact["channel"]["max_rebuilt_error_m"] < 5e-3
     assert compact["channel"]["mean_packet_bytes"] < 110 < exact["channel"]["mean_packet_bytes"]
+
+
+@pytest.mark.parametrize("mac", ["aloha", "reservation", "csma"])
+def test_a_real_time_acoustic_run_goes_on_when_a_state_is_late(tmp_path, mac):
+    """In real time the channel waits for the followers' states of a step until the ocean's
+    next tick, not for one deadline (at speed 4, 50 ms: a state that came a little later ended
+    the run: 5 of 7 runs at HEAD before), and takes a pose of an earlier step for one later
+    still."""
+    s = _up(tmp_path / mac, "--scenario", "smoke-acoustic", "--realtime", "--speed", "4",
+            "--duration", "15", "--no-record", "--set", f"channel.acoustic.mac={mac}")
+    assert s["steps"] == 75
+    assert s["channel"]["sent"] > 0 and s["channel"]["transmissions"] > 0
