@@ -299,14 +299,15 @@ class PhysicalChannel(Channel):
     def _launch(self, k: int, j: int, received: Packet, n_bytes: int, start: float,
                 airtime: float, reserved: tuple[int, int] | None = None) -> None:
         """Puts a frame of ``j`` on air at ``start`` (s): its copies to every follower, and to
-        the virtual leader's modem for its slot map under ``reservation``."""
+        the virtual leader's modem for its slot map (``reservation``) or its carrier sense
+        (``csma``)."""
         tx = _Transmission(j, received.sent_step, start, start + airtime)
         self._last[j] = tx
         self._transmissions.append(tx)
         self._count(transmissions=1, bytes_sent=n_bytes)
         bits = 8 * n_bytes
-        listeners = [i for i in self.nodes if i != j
-                     and (i != LEADER_ID or self.cfg.mac == "reservation")]
+        listeners = [i for i in self.nodes if i != j   # the leader's modem: its map, its sense
+                     and (i != LEADER_ID or self.cfg.mac in ("reservation", "csma"))]
         tx.receptions = [self._reception(k, tx, i, received, bits, reserved) for i in listeners]
         self._receptions.extend(tx.receptions)
 
@@ -546,18 +547,12 @@ class PhysicalChannel(Channel):
         """CSMA: ``frame``'s sender senses the medium at its time; free: on air; busy: a
         backoff, or dropped as late where the next try would end after T_max steps."""
         j, t = frame.sender, frame.time
-        here = self._positions[j]
-        cfg = self.cfg
-        busy_until = -math.inf   # when the last sound it hears now has passed it
-        for x in self._transmissions:
-            if x.sender == j or x.start > t:
-                continue
-            there = self._positions[x.sender]
-            if float(np.linalg.norm(there - here)) > cfg.range_limit_m:
-                continue
-            delay = self._travel_s(there, here)
-            if x.start + delay <= t + TIME_EPS and t < x.end + delay - TIME_EPS:
-                busy_until = max(busy_until, x.end + delay)
+        # the sound at j now: every copy arriving at j (its modem's receptions, kept while they
+        # last), from any node in range, on the graph or not
+        busy_until = max((r.end for r in self._receptions
+                          if r.receiver == j and r.audible and r.start <= t + TIME_EPS
+                          and t < r.end - TIME_EPS),
+                         default=-math.inf)
         if busy_until == -math.inf:
             del self._waiting[j]
             self._launch(k, j, frame.packet, frame.n_bytes, t, frame.airtime)
