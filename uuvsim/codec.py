@@ -24,8 +24,9 @@ import msgpack
 import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread);
-#: 7: Health.rejected by cause, the control stream keyed by its sender; 8: Telemetry.lost_link.
-SCHEMA_VERSION = 8
+#: 7: Health.rejected by cause, the control stream keyed by its sender; 8: Telemetry.lost_link;
+#: 9: ChannelTotals' medium (offered_s, busy_s, elapsed_s) and medium-access counts.
+SCHEMA_VERSION = 9
 #: Largest encoded message sent or accepted (bytes). Zenoh (eclipse-zenoh 1.10.2, loopback)
 #: fragments a message above about 48 KB, and a fragmented one sent with BLOCK through the
 #: router stalled the receiving client's link until the router closed it 5 s later (measured,
