@@ -327,10 +327,13 @@ class PhysicalChannel(Channel):
         audible = r <= cfg.range_limit_m
         edge = (j, i) in self.edges
         lost = not audible
-        ber = acoustics.bit_error_rate(
-            acoustics.eb_n0_from_snr(10.0 ** (snr / 10.0), cfg.bandwidth_hz, cfg.bit_rate),
-            cfg.modulation)
-        error_rate = acoustics.packet_error_rate(ber, bits)
+        mapped = reserved is not None
+        error_rate = 0.0   # needed for the graph's copies, and for the others a map takes in
+        if edge or mapped:
+            ber = acoustics.bit_error_rate(
+                acoustics.eb_n0_from_snr(10.0 ** (snr / 10.0), cfg.bandwidth_hz, cfg.bit_rate),
+                cfg.modulation)
+            error_rate = acoustics.packet_error_rate(ber, bits)
         if edge:
             self._count(sent=1)
             burst = self.bursts[(j, i)].lost(rng)
@@ -339,7 +342,6 @@ class PhysicalChannel(Channel):
             lost = lost or burst or bit_errors or dropped or self.down(k, j, i)
         elif self.down(k, j, i):
             lost = True
-        mapped = reserved is not None
         return _Reception(j, i, tx.sent_step, start, end, level, snr, r, edge, audible, lost,
                           due, received if edge else None, reserved, heard=not mapped,
                           error_rate=error_rate)
