@@ -73,7 +73,7 @@ def run(args, scenario: Scenario, log) -> int:
         for i in ids:
             b.publish(topics.INBOX, i, start, codec.Inbox(packets=()))
         timeout = node.START_TIMEOUT_S
-        positions: dict[int, object] = {}   # each follower's last pose heard (real time)
+        positions: dict = {}   # follower -> its last eta heard (real time: for a late state)
         for k in range(start, scenario.steps):
             window.advance(k)
 

@@ -231,11 +231,8 @@ class PhysicalChannel(Channel):
     @property
     def in_flight(self) -> int:
         """Copies on the graph's links not settled yet (those of waiting frames included)."""
-        waiting = sum(len(self._edges_of(f.sender)) for f in self._waiting.values())
+        waiting = sum(len(self.listeners[f.sender]) for f in self._waiting.values())
         return sum(1 for r in self._receptions if r.pending) + waiting
-
-    def _edges_of(self, j: int) -> list[int]:
-        return [i for i in self.scenario.follower_ids if (j, i) in self.edges]
 
     def set_positions(self, k: int, positions: dict[int, np.ndarray]) -> None:
         missing = [i for i in self.scenario.follower_ids if i not in positions]
@@ -471,7 +468,7 @@ class PhysicalChannel(Channel):
         reservation to honour) a free run chosen as a reservation is, within T_max of the
         stamp."""
         j, n = frame.sender, frame.slots
-        first = math.ceil(frame.time / self.slot_s - TIME_EPS)
+        first = self._slot_at(frame.time)
         last = self._last_start(frame.packet.sent_step, n)
         reserved = self._reserved.pop(j, None)
         if reserved is not None and reserved[0] >= first:
@@ -493,16 +490,16 @@ class PhysicalChannel(Channel):
         j, n = frame.sender, frame.slots
         p = frame.packet
         stamp = p.sent_step + p.interval
-        first = max(self._slot_of(stamp), frame.slot + n)
+        first = max(self._slot_at(stamp * self.dt), frame.slot + n)
         choice = self._pick(j, first, self._last_start(stamp, n), n)
         if choice - frame.slot > RESERVATION_OFFSET_LIMIT or n > RESERVATION_SLOTS_LIMIT:
             return None
         self._reserved[j] = (choice, n)
         return choice, n
 
-    def _slot_of(self, step: int) -> int:
-        """The first slot at or after step ``step``'s start."""
-        return math.ceil(step * self.dt / self.slot_s - TIME_EPS)
+    def _slot_at(self, t: float) -> int:
+        """The first slot starting at or after time ``t`` (s)."""
+        return math.ceil(t / self.slot_s - TIME_EPS)
 
     def _run_access(self, k: int, until: float) -> None:
         """Runs ``reservation`` or ``csma`` up to ``until`` (s), in time order: every waiting
@@ -569,6 +566,6 @@ class PhysicalChannel(Channel):
 
     def _drop(self, frame: _Frame, outcome: str, k: int) -> None:
         """Settles every graph copy of a frame that never went on air (superseded, or late)."""
-        for i in self._edges_of(frame.sender):
+        for i in self.listeners[frame.sender]:
             self._count(sent=1)
             self._settle(frame.sender, i, frame.packet.sent_step, outcome, k)

@@ -11,7 +11,7 @@ import pytest
 
 from channel import acoustics
 from channel.core import make
-from channel.physical import PhysicalChannel
+from channel.physical import PhysicalChannel, _Frame
 from leader.path import ReferencePath
 from uuvsim import compact, model, scenario
 from uuvsim.codec import Packet
@@ -319,7 +319,6 @@ def test_a_node_that_heard_nothing_of_a_reservation_may_collide_with_it():
 
 def _sense_at(ch, node, t):
     """Hands ``node`` a frame that senses the medium at ``t`` (s) and lets it sense once."""
-    from channel.physical import _Frame
     frame = _Frame(node, _packet(node, 0), FRAME_BYTES, 0.198, t)
     ch._waiting[node] = frame
     ch._sense(0, frame)
