@@ -150,8 +150,7 @@ class DrmpcController:
         None before any packet otherwise."""
         mode = self.config.lost_link
         if mode == "path" and self.lost_link(step):
-            return self._align_yaw(np.array([self.path.sample((step + s) * self.dt)[0]
-                                             for s in range(self.n + 1)]), psi)
+            return self._align_yaw(self.path.prediction(step, self.n, self.dt)[0], psi)
         hold = mode == "hold" and self.lost_link(step)
         sources = [LEADER_ID] if LEADER_ID in self.table.newest else sorted(self.table.newest)
         refs = []
