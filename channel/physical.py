@@ -21,14 +21,32 @@ Time is continuous (s, from the run's start); step k begins at k T.
     does not carry to it too: any modem decodes any frame it hears; the virtual leader's
     modem listens for its map). A frame is sent in its reservation where the map still has
     it free, else in a run chosen the same way (``rescheduled``), as is a node's first frame;
-  - ``csma``: the node senses the medium at its own position a random 0..2^F - 1 slots after
-    the frame is made (or its previous frame ends; slots of ``slot_s``, by default
-    :data:`CSMA_SLOT_S`; F = :data:`CSMA_FIRST_EXPONENT`):
-    busy while any other frame's sound is there, from its start + range / c to its end +
-    range / c (a frame is heard only once its sound has arrived). Busy: once the sound it
-    hears has passed, it waits a random 0..2^(n + B) - 1 slots (n the busy senses so far, B =
-    :data:`CSMA_BUSY_EXPONENT`, n + B at most :data:`CSMA_MAX_EXPONENT`; ``backoffs``) and
-    senses again; a frame whose next try would end later than T_max steps after its stamp is
+  - ``csma``: the node senses the medium at its own position: busy while any other frame's
+    sound is there, from its start + range / c to its end + range / c (a frame is heard only
+    once its sound has arrived), and sends when it hears it free; ``csma_backoff`` decides when
+    it senses:
+
+    - ``ordered`` (the default; the broadcast-recognising access of Chlamtac, Franta and Levin,
+      1979, with the alternating priorities of Kleinrock and Scholl's mini-slotted access,
+      1980): once the medium has gone quiet at the node (the end of the last sound it heard,
+      or of its own frame) every node has a place in the fleet's order after the sender of
+      the last frame it decoded (or sent): p = (its index - that sender's index - 1) mod N, N
+      nodes, leader first, followers by id (the next after the last sender first, the sender
+      itself last, so that every node is first in turn). It senses ``guard_s`` + (p + m N)
+      slots after that end (slots of ``slot_s``, by default :data:`CSMA_ORDERED_SLOT_S`; m
+      the first cycle at or after the frame is made). Busy: once the sound it hears has
+      passed (``backoffs``), it takes its place after that end; free, but some sound ended
+      since it took its place: its place after that end. Nodes that decoded the same last
+      frame thus go in turn, a slot apart: none chooses another's time, and each hears the one
+      before it before its own place comes, where a slot is longer than twice the sound's time
+      between them (a test shows the collisions of a shorter one). Nothing is drawn;
+    - ``random``: a random 0..2^F - 1 slots after the frame is made (or its previous frame
+      ends; slots of ``slot_s``, by default :data:`CSMA_SLOT_S`; F =
+      :data:`CSMA_FIRST_EXPONENT`); busy: once the sound it hears has passed, it waits a random
+      0..2^(n + B) - 1 slots (n the busy senses so far, B = :data:`CSMA_BUSY_EXPONENT`, n + B
+      at most :data:`CSMA_MAX_EXPONENT`; ``backoffs``) and senses again.
+
+    With either, a frame whose next sense would end later than T_max steps after its stamp is
     dropped, each of its copies ``late``.
 
   The medium accesses of ``reservation`` and ``csma`` run in time order, event by event, over
@@ -101,9 +119,14 @@ SETTLED_MOVE_BITS = 2
 CSMA_FIRST_EXPONENT = 5
 CSMA_BUSY_EXPONENT = 2
 CSMA_MAX_EXPONENT = 7
-#: CSMA's backoff slot (s) by default: of the slots measured on sim2-acoustic over 300 s (30,
-#: 10, 5 and 2 ms, each with its best exponents), 5 ms delivered most (README "Acoustic
-#: channel"): about the sound's time over sim2's 5-10 m spacing.
+#: CSMA's slot (s) by default with ``csma_backoff = "ordered"``: longer than twice the sound's
+#: time between any two of sim2's nodes (5 m offsets: at most about 10 m, 7 ms), so that a node
+#: hears the one a place before it before its own place comes; 12, 15 and 18 ms delivered
+#: alike on sim2-acoustic-csma over 300 s (README "Acoustic channel").
+CSMA_ORDERED_SLOT_S = 0.015
+#: CSMA's slot (s) by default with ``csma_backoff = "random"``: of the slots measured on
+#: sim2-acoustic over 300 s (30, 10, 5 and 2 ms, each with its best exponents), 5 ms delivered
+#: most (README "Acoustic channel"): about the sound's time over sim2's 5-10 m spacing.
 CSMA_SLOT_S = 0.005
 #: A reservation is drawn at random among this many free runs, the earliest ones (AIS's
 #: candidate set has at least 4 slots): the first free one, taken by every node alike, keeps
@@ -138,6 +161,8 @@ class _Frame:
     slot: int = 0
     slots: int = 1
     attempts: int = 0
+    #: csma ordered: the end of sound (s) its place counts from.
+    quiet: float = 0.0
 
 
 @dataclass
@@ -200,7 +225,7 @@ class PhysicalChannel(Channel):
             longest = compact_size(c.horizon, c.relay_leader, corrections=1)
             self.slot_s = acoustics.airtime_s(longest, cfg.bit_rate, cfg.preamble_s) + cfg.guard_s
         elif cfg.mac == "csma":
-            self.slot_s = CSMA_SLOT_S
+            self.slot_s = CSMA_ORDERED_SLOT_S if cfg.csma_backoff == "ordered" else CSMA_SLOT_S
         else:   # reservation (and aloha, which has no slots)
             # as many slots as fit a settled plan's frame into H_max control periods (a whole
             # number per broadcast interval of a settled fleet)
@@ -210,6 +235,7 @@ class PhysicalChannel(Channel):
             period = c.h_max * scenario.dt_s
             self.slot_s = period / max(1, math.floor(period / need + TIME_EPS))
         self.frame_s = self.slot_s * len(self.nodes)
+        self._ordered = cfg.mac == "csma" and cfg.csma_backoff == "ordered"
         self._positions: dict[int, np.ndarray] = {}
         self._step = -1
         #: The newest transmission of each node; every reception not yet settled or still able
@@ -227,6 +253,13 @@ class PhysicalChannel(Channel):
         self._heard_rngs: dict[tuple[int, int], np.random.Generator] = {}
         self._claims: dict[int, dict[int, tuple[int, float]]] = {j: {} for j in self.nodes}
         self._reserved: dict[int, tuple[int, int]] = {}
+        #: csma ordered: each node's last end of sound (s; its own frames' too), the sender of
+        #: the last frame it decoded (or sent; -1: none yet), and the sounds it hears after
+        #: that (every frame on air so far: its end, and the copy at it, None for its own).
+        self._quiet: dict[int, float] = {j: 0.0 for j in self.nodes}
+        self._last_sender: dict[int, int] = {j: -1 for j in self.nodes}
+        self._ends: dict[int, list[tuple[float, int, _Reception | None]]] = {
+            j: [] for j in self.nodes}
 
     @property
     def in_flight(self) -> int:
@@ -268,7 +301,10 @@ class PhysicalChannel(Channel):
                 if cfg.mac == "reservation":
                     self._reserved[j] = (waiting.slot, waiting.slots)
             frame = _Frame(j, received, n_bytes, airtime, self._free_at(j, t_made))
-            if cfg.mac == "csma":
+            if self._ordered:
+                frame.quiet = self._quiet_at(j, frame.time)
+                frame.time = self._place(j, frame.quiet, frame.time)
+            elif cfg.mac == "csma":
                 first = int(self.mac_rngs[j].integers(2 ** CSMA_FIRST_EXPONENT))
                 frame.time += first * self.slot_s
             else:
@@ -307,6 +343,11 @@ class PhysicalChannel(Channel):
                      and (i != LEADER_ID or self.cfg.mac in ("reservation", "csma"))]
         tx.receptions = [self._reception(k, tx, i, received, bits, reserved) for i in listeners]
         self._receptions.extend(tx.receptions)
+        if self._ordered:
+            self._ends[j].append((tx.end, j, None))
+            for r in tx.receptions:
+                if r.audible:
+                    self._ends[r.receiver].append((r.end, j, r))
 
     def _reception(self, k: int, tx: _Transmission, i: int, received: Packet, bits: int,
                    reserved: tuple[int, int] | None) -> _Reception:
@@ -326,7 +367,7 @@ class PhysicalChannel(Channel):
         lost = not audible
         mapped = reserved is not None
         error_rate = 0.0   # needed for the graph's copies, and for the others a map takes in
-        if edge or mapped:
+        if edge or mapped or self._ordered:
             ber = acoustics.bit_error_rate(
                 acoustics.eb_n0_from_snr(10.0 ** (snr / 10.0), cfg.bandwidth_hz, cfg.bit_rate),
                 cfg.modulation)
@@ -371,11 +412,13 @@ class PhysicalChannel(Channel):
 
     def _overlaps(self, r: _Reception) -> tuple[bool, bool]:
         """(the receiver transmitted during r, another reception collides with r)."""
-        deaf = any(t.sender == r.receiver and t.start < r.end and t.end > r.start
-                   for t in self._transmissions)
+        # sound that only touches r (within TIME_EPS: a frame that starts as another's tail
+        # passes, along a line) does not overlap it
+        deaf = any(t.sender == r.receiver and t.start < r.end - TIME_EPS
+                   and t.end > r.start + TIME_EPS for t in self._transmissions)
         others = [o.level_db for o in self._receptions
                   if o is not r and o.receiver == r.receiver and o.audible
-                  and o.start < r.end and o.end > r.start]
+                  and o.start < r.end - TIME_EPS and o.end > r.start + TIME_EPS]
         if not others:
             return deaf, False
         if self.cfg.collisions == "capture":
@@ -515,6 +558,9 @@ class PhysicalChannel(Channel):
             for r in sorted(heard, key=lambda r: (r.end, r.sender, r.receiver)):
                 self._hear(r)
             if frame is None:
+                if self._ordered:   # every sound ended by now, before its copies are pruned
+                    for j in self.nodes:
+                        self._quiet_at(j, until)
                 return
             if self.cfg.mac == "reservation":
                 del self._waiting[frame.sender]
@@ -543,8 +589,9 @@ class PhysicalChannel(Channel):
             del claims[x]
 
     def _sense(self, k: int, frame: _Frame) -> None:
-        """CSMA: ``frame``'s sender senses the medium at its time; free: on air; busy: a
-        backoff, or dropped as late where the next try would end after T_max steps."""
+        """CSMA: ``frame``'s sender senses the medium at its time; free: on air (``ordered``:
+        unless some sound ended since it took its place: its place after that end); busy: a
+        backoff. Dropped as late where the next sense would end after T_max steps."""
         j, t = frame.sender, frame.time
         # the sound at j now: every copy arriving at j (its modem's receptions, kept while they
         # last), from any node in range, on the graph or not
@@ -553,16 +600,57 @@ class PhysicalChannel(Channel):
                           and t < r.end - TIME_EPS),
                          default=-math.inf)
         if busy_until == -math.inf:
-            del self._waiting[j]
-            self._launch(k, j, frame.packet, frame.n_bytes, t, frame.airtime)
-            return
-        self._count(backoffs=1)
-        frame.attempts += 1
-        window = 2 ** min(frame.attempts + CSMA_BUSY_EXPONENT, CSMA_MAX_EXPONENT)
-        frame.time = busy_until + int(self.mac_rngs[j].integers(window)) * self.slot_s
+            quiet = self._quiet_at(j, t) if self._ordered else -math.inf
+            if quiet <= frame.quiet + TIME_EPS:
+                del self._waiting[j]
+                self._launch(k, j, frame.packet, frame.n_bytes, t, frame.airtime)
+                return
+            frame.quiet, frame.time = quiet, self._place(j, quiet, t)
+        else:
+            self._count(backoffs=1)
+            frame.attempts += 1
+            if self._ordered:   # its place once the sound has passed (and its sender is known)
+                frame.quiet, frame.time = -math.inf, busy_until
+            else:
+                window = 2 ** min(frame.attempts + CSMA_BUSY_EXPONENT, CSMA_MAX_EXPONENT)
+                frame.time = busy_until + int(self.mac_rngs[j].integers(window)) * self.slot_s
         if frame.time + frame.airtime > self._deadline(frame.packet.sent_step) + TIME_EPS:
             del self._waiting[j]
             self._drop(frame, "late", k + 1)
+
+    def _quiet_at(self, j: int, t: float) -> float:
+        """CSMA ordered: the last end of sound at ``j`` by time ``t`` (s), of a frame it heard
+        (in range, on the graph or not) or of its own (0 before any); and, in time order, the
+        sender of each it decoded (in range, not lost, not overlapped by another sound or its
+        own frame, no bit error: a frame the graph does not carry draws its bit errors here)
+        or sent. Every sound that can overlap one ending by ``t`` is on air by then."""
+        ends = self._ends[j]
+        past = sorted((e for e in ends if e[0] <= t + TIME_EPS), key=lambda e: (e[0], e[1]))
+        for end, sender, r in past:
+            self._quiet[j] = max(self._quiet[j], end)
+            if r is not None:
+                deaf, collided = self._overlaps(r)
+                if r.lost or deaf or collided:
+                    continue
+                if not r.edge and self._heard_rng(sender, j).random() < r.error_rate:
+                    continue
+            self._last_sender[j] = sender
+        if past:
+            self._ends[j] = [e for e in ends if e[0] > t + TIME_EPS]
+        return self._quiet[j]
+
+    def _place(self, j: int, quiet: float, t: float) -> float:
+        """CSMA ordered: when ``j`` senses after the medium went quiet at ``quiet`` (s): at its
+        place p after the sender of the last frame it decoded, p = (its index - that sender's
+        - 1) mod N (the next in the fleet's order first, the sender itself last; before any,
+        its index), at quiet + (p + m N) slots, m the first cycle at or after ``t``."""
+        n = len(self.nodes)
+        last = self._last_sender[j]
+        after = self.nodes.index(last) if last in self.nodes else -1
+        place = (self.nodes.index(j) - after - 1) % n
+        start = quiet + self.cfg.guard_s
+        cycles = max(0, math.ceil(((t - start) / self.slot_s - place) / n - TIME_EPS))
+        return start + (place + cycles * n) * self.slot_s
 
     def _drop(self, frame: _Frame, outcome: str, k: int) -> None:
         """Settles every graph copy of a frame that never went on air (superseded, or late)."""

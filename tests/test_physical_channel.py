@@ -241,6 +241,8 @@ def test_same_seed_same_draws_whatever_the_order():
     ({"channel.acoustic.bit_rate": 0.0}, "bit_rate: must be positive"),
     ({"channel.acoustic.jitter_s": 0.1, "channel.acoustic.mac": "tdma"}, "jitter_s: only"),
     ({"channel.acoustic.slot_s": 0.3}, "slot_s: only"),
+    ({"channel.acoustic.csma_backoff": "random"}, "csma_backoff: only"),
+    ({"channel.acoustic.mac": "csma", "channel.acoustic.csma_backoff": "fixed"}, "csma_backoff"),
     ({"channel.acoustic.temperature_c": 40.0}, "Mackenzie"),
     ({"channel.min_delay": 2}, "min_delay: only"),
     ({"channel.acoustic.burst_p": 0.0, "channel.acoustic.burst_r": 0.0}, "never move"),
@@ -343,12 +345,20 @@ def test_csma_defers_on_a_busy_medium_only_after_the_propagation_delay():
     assert frame.time >= 0.198 + 30.0 / c - 1e-9
 
 
-def test_csma_backoff_never_makes_a_frame_later_than_t_max_without_counting_it():
-    sc = _scenario(mac="csma")
+#: Followers within a few metres of the leader: sound takes at most 6 ms between any two, under
+#: half of CSMA's ordered slot (15 ms).
+_CLOSE = {1: 3.0, 2: 6.0, 3: 9.0}
+
+
+@pytest.mark.parametrize(("backoff", "bit_rate"), [("ordered", 2400.0), ("random", 4800.0)])
+def test_csma_backoff_never_makes_a_frame_later_than_t_max_without_counting_it(backoff,
+                                                                               bit_rate):
+    sc = _scenario(mac="csma", csma_backoff=backoff, bit_rate=bit_rate)
     ch = make(sc)
-    # everyone at once every 6 steps (none replaces its own waiting frame): four frames of
-    # 0.198 s and their backoffs do not all fit in T_max = 1 s
-    events = _run(ch, sc, 600, lambda k: (0, 1, 2, 3) if k % 6 == 0 else ())
+    # everyone at once every 6 steps (none replaces its own waiting frame): four frames (of
+    # 0.198 s at 4800 bit/s, 0.377 s at 2400) and their deferrals do not all fit in T_max = 1 s
+    ranges = _CLOSE if backoff == "ordered" else None
+    events = _run(ch, sc, 600, lambda k: (0, 1, 2, 3) if k % 6 == 0 else (), ranges)
     t = ch.totals()
     assert t.backoffs > 0 and t.late > 0 and t.superseded == 0
     # every copy sent is settled or still in flight, and nothing is delivered late
@@ -357,6 +367,71 @@ def test_csma_backoff_never_makes_a_frame_later_than_t_max_without_counting_it()
     # and every frame that went on air ended within T_max steps of its stamp
     assert all(x.end <= (x.sent_step + sc.channel.t_max) * sc.dt_s + 1e-9
                for x in ch._transmissions)
+
+
+def test_csma_ordered_nodes_in_range_go_in_turn_and_the_order_rotates():
+    sc = _scenario(mac="csma")
+    ch = make(sc)
+    assert ch.slot_s == pytest.approx(0.015)
+    # everyone at once every 6 steps: four frames of 0.198 s fit in T_max = 1 s one after another
+    starts: dict[int, list[tuple[float, int]]] = {}
+    launch = ch._launch
+
+    def record(k, j, received, *args, **kwargs):
+        starts.setdefault(received.sent_step, []).append((args[1], j))
+        launch(k, j, received, *args, **kwargs)
+
+    ch._launch = record
+    events = _run(ch, sc, 600, lambda k: (0, 1, 2, 3) if k % 6 == 0 else (), _CLOSE)
+    # no two frames overlap: every copy is delivered, none collides, none is late
+    assert events and {e.outcome for e in events} == {"delivered"}
+    frames = sorted((t.start, t.end) for t in ch._transmissions)
+    assert all(b[0] >= a[1] - 1e-9 for a, b in zip(frames, frames[1:], strict=False))
+    # places rotate (the next after the last sender first), so every node goes first in some
+    # step (with a fixed order node 0 would always be first)
+    first = {k: min(v)[1] for k, v in starts.items()}
+    assert set(first.values()) == set(ch.nodes)
+
+
+def test_csma_ordered_a_place_counts_from_the_last_end_of_sound_after_its_sender():
+    sc = _scenario(mac="csma")
+    ch = make(sc)
+    cfg = sc.channel.acoustic
+    ch.set_positions(0, _near(sc, 0, _CLOSE))
+    ch._launch(0, 0, _packet(0, 0), FRAME_BYTES, 0.0, 0.198)     # the leader on air at t = 0
+    c = acoustics.sound_speed(cfg.temperature_c, cfg.salinity_ppt, 5.0)
+    quiet = {i: 0.198 + r / c for i, r in _CLOSE.items()}        # its sound gone from i
+    # followers 2 and 3 sense while the leader's sound is there: busy, and each senses again
+    # once it has passed
+    two, three = _sense_at(ch, 2, 0.1), _sense_at(ch, 3, 0.1)
+    assert ch.totals().backoffs == 2
+    assert two.time == pytest.approx(quiet[2]) and three.time == pytest.approx(quiet[3])
+    # then they take their places after the leader, the last sender, a guard after its sound:
+    # 1 is next (place 0), 2 one slot on, 3 two
+    for frame in (two, three):
+        ch._sense(0, frame)
+    guard = cfg.guard_s
+    assert two.time == pytest.approx(quiet[2] + guard + ch.slot_s)
+    assert three.time == pytest.approx(quiet[3] + guard + 2 * ch.slot_s)
+    assert ch._last_sender[2] == ch._last_sender[3] == 0
+    # 2 goes first and 3 hears it (3 m away: 2 ms) before its own place comes
+    ch._sense(0, two)
+    assert ch._last[2].start == pytest.approx(quiet[2] + guard + ch.slot_s)
+    assert 2 not in ch._waiting
+    ch._sense(0, three)
+    assert 3 in ch._waiting and three.attempts == 2
+
+
+def test_csma_ordered_a_slot_under_twice_the_sounds_time_lets_nodes_collide():
+    # followers 10, 20 and 30 m from the leader: sound takes up to 20 ms between two, more than
+    # half a 15 ms slot, so a node's place can come before it hears the one before it
+    sc = _scenario(mac="csma")
+    events = _run(make(sc), sc, 600, lambda k: (0, 1, 2, 3) if k % 6 == 0 else ())
+    assert "collided" in {e.outcome for e in events}
+    # a slot long enough for that spread orders them again
+    sc = _scenario(mac="csma", slot_s=0.045)
+    events = _run(make(sc), sc, 600, lambda k: (0, 1, 2, 3) if k % 6 == 0 else ())
+    assert "collided" not in {e.outcome for e in events}
 
 
 def test_the_medium_counts_offered_load_and_busy_time():

@@ -219,10 +219,14 @@ class AcousticConfig:
     #: "reservation" (self-organising, as AIS): time in slots of ``slot_s`` (0: the airtime of
     #: a settled plan's frame with its reservation, plus ``guard_s``), every frame reserves
     #: the slots of its sender's next one, every node keeps a map of the reservations it heard;
-    #: "csma": a node sends when it hears the medium free at its own position, else backs off
-    #: a random number of slots of ``slot_s`` (0: channel.physical.CSMA_SLOT_S), binary
-    #: exponential.
+    #: "csma": a node sends when it hears the medium free at its own position, after a
+    #: deferral of slots of ``slot_s`` by ``csma_backoff``.
     mac: Literal["aloha", "tdma", "reservation", "csma"] = "aloha"
+    #: CSMA's deferral: "ordered", once the medium went quiet at it, every node waits
+    #: ``guard_s`` and its place in the fleet's order after the last sender it decoded, in
+    #: slots of ``slot_s`` (0: channel.physical.CSMA_ORDERED_SLOT_S); "random", a random number
+    #: of slots (0: channel.physical.CSMA_SLOT_S), binary exponential after a busy sense.
+    csma_backoff: Literal["ordered", "random"] = "ordered"
     jitter_s: float = 0.0
     slot_s: float = 0.0
     guard_s: float = 0.01
@@ -247,6 +251,8 @@ class AcousticConfig:
                                 f"would never move)")
         if self.jitter_s and self.mac != "aloha":
             raise ScenarioError(f"{where}.jitter_s: only for mac = \"aloha\"")
+        if self.csma_backoff != "ordered" and self.mac != "csma":
+            raise ScenarioError(f"{where}.csma_backoff: only for mac = \"csma\"")
         if self.slot_s and self.mac == "aloha":
             raise ScenarioError(f"{where}.slot_s: only for a slotted mac (tdma, reservation, "
                                 f"csma)")
