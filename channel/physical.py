@@ -93,10 +93,10 @@ import numpy as np
 
 from channel import acoustics
 from channel.core import Channel, link_rng
-from leader.path import ReferencePath
 from uuvsim import seeds
 from uuvsim.codec import Delivery, LinkEvent, Packet
 from uuvsim.compact import size as compact_size
+from uuvsim.path import ReferencePath
 from uuvsim.scenario import LEADER_ID, Scenario
 
 #: Tolerance (s) when a time falls on a step boundary.

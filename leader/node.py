@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-from leader.path import ReferencePath, leader_packet
 from uuvsim import bus, codec, node, topics
+from uuvsim.path import ReferencePath, leader_packet
 from uuvsim.scenario import LEADER_ID, Scenario
 
 ROLE = "leader"

@@ -1,6 +1,6 @@
-"""python -m supervisor up ...: see supervisor.cli."""
+"""python -m supervisor up ...: see supervisor.run.cli."""
 
-from supervisor.cli import main
+from supervisor.run.cli import main
 
 if __name__ == "__main__":
     main()

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from supervisor import inprocess
+from supervisor.reference import inprocess
 from uuvsim import access, bus, scenario, topics
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from supervisor import router as router_cmd
+from supervisor.run import router as router_cmd
 from uuvsim import bus, codec, topics
 
 

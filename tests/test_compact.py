@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from leader.path import ReferencePath, leader_packet
 from uuvsim import compact, model, scenario
 from uuvsim.codec import Packet
+from uuvsim.path import ReferencePath, leader_packet
 
 DT, N = 0.2, 15
 DNU_MAX = np.array([0.1, 0.08, 0.08, np.pi / 36, np.pi / 18])

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from leader.path import ReferencePath, leader_packet
 from uuvsim import scenario
+from uuvsim.path import ReferencePath, leader_packet
 from vehicle import outer
 from vehicle.controller import DrmpcController, in_own_frame
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from supervisor.recording import CURRENT_ARROW_S
+from supervisor.results.recording import CURRENT_ARROW_S
 from tests.test_integration import RUN_TIMEOUT_S, SAME
 
 #: Whole-fleet runs: the slow tier (README "Tests").

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from supervisor import inprocess
+from supervisor.reference import inprocess
 from uuvsim import scenario
 
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from leader.path import ReferencePath, leader_packet
 from uuvsim import model, scenario
+from uuvsim.path import ReferencePath, leader_packet
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from supervisor import inprocess
+from supervisor.reference import inprocess
 from uuvsim import model, scenario
 from uuvsim.codec import Packet
 from vehicle.neighbours import NeighbourTable, operating_area, shifted

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from leader.path import ReferencePath
-from supervisor import inprocess
+from supervisor.reference import inprocess
 from uuvsim import model, scenario
+from uuvsim.path import ReferencePath
 from vehicle import outer
 
 

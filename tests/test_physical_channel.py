@@ -12,9 +12,9 @@ import pytest
 from channel import acoustics
 from channel.core import make
 from channel.physical import PhysicalChannel, _Frame
-from leader.path import ReferencePath
 from uuvsim import compact, model, scenario
 from uuvsim.codec import Packet
+from uuvsim.path import ReferencePath
 
 N = 15
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from supervisor import report
+from supervisor.studies import report
 from tests.test_integration import RUN_TIMEOUT_S
 
 #: Whole-fleet runs: the slow tier (README "Tests").

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from supervisor import inprocess
-from supervisor.launcher import SESSION_CHECK_S
+from supervisor.reference import inprocess
+from supervisor.run.launcher import SESSION_CHECK_S
 from tests.conftest import pid_alive, wait_step
 from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME

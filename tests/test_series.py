@@ -12,7 +12,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
-from supervisor.summary import SETTLE_S
+from supervisor.results.summary import SETTLE_S
 from tests.test_integration import RUN_TIMEOUT_S
 
 #: Whole-fleet runs: the slow tier (README "Tests").

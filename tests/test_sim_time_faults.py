@@ -13,7 +13,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from supervisor import inprocess, summary
+from supervisor.reference import inprocess
+from supervisor.results import summary
 from tests.test_faults import _cli, _finish, _run_id, _summary, _wait_step
 from tests.test_integration import RUN_TIMEOUT_S
 from uuvsim import scenario, topics

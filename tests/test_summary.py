@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from supervisor.summary import SETTLE_S, SummaryBuilder
+from supervisor.results.summary import SETTLE_S, SummaryBuilder
 
 
 def test_the_full_eta_error_wraps_angles_and_the_position_error_ignores_them(smoke):

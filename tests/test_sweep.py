@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from supervisor import sweep
+from supervisor.studies import sweep
 from tests.test_integration import RUN_TIMEOUT_S
 from uuvsim import threads
 

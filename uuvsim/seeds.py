@@ -25,7 +25,7 @@ NODES = 4
 #: backoffs (ids: the node), and whether a frame the graph does not carry was decoded by a
 #: node's modem for its slot map (ids: sender, receiver).
 MAC = 12
-#: supervisor.margin: the perturbed starts of the trigger-margin measurement (no ids).
+#: supervisor.studies.margin: the perturbed starts of the trigger-margin measurement (no ids).
 MARGIN_STARTS = 11
 
 

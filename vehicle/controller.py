@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from leader.path import ReferencePath
 from uuvsim import model
 from uuvsim.codec import Packet
+from uuvsim.path import ReferencePath
 from uuvsim.scenario import LEADER_ID, Scenario
 from vehicle import inner, outer
 from vehicle.feso import Feso
@@ -236,7 +236,7 @@ class DrmpcController:
                                          c.trigger_tolerance_rel) > 1
 
         #: The problem of this trigger and the plan its start came from, for diagnostics
-        #: (supervisor.margin re-solves it).
+        #: (supervisor.studies.margin re-solves it).
         self.last_problem = (eta.copy(), nu_prev.copy(), ref, nb_eta, plan)
         solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted,
                                          nu_now=nu if c.first_move == "applied" else None)

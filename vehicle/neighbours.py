@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from leader.path import ReferencePath
 from uuvsim import model
 from uuvsim.codec import Packet
+from uuvsim.path import ReferencePath
 
 #: A packet's predicted velocities may reach this multiple of nu_max (eq. 19's box) before it
 #: is taken for one no controller made.

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from supervisor import inprocess
+from supervisor.reference import inprocess
 from uuvsim import node, scenario, seeds
 from vehicle.outer import OuterNmpc
 

@@ -27,8 +27,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from supervisor import summary as summary_mod
-from supervisor.colours import LEADER, colour
+from supervisor.results import summary as summary_mod
+from supervisor.results.colours import LEADER, colour
 from uuvsim import node, scenario
 from uuvsim.model import ETA_NAMES, TAU_NAMES
 from uuvsim.scenario import LEADER_ID, Scenario

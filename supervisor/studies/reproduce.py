@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from supervisor import inprocess
-from supervisor.summary import SETTLE_S
+from supervisor.reference import inprocess
+from supervisor.results.summary import SETTLE_S
 from uuvsim import node
 from uuvsim import scenario as scenario_mod
 from uuvsim.scenario import Scenario

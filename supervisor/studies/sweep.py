@@ -43,8 +43,8 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from supervisor import inprocess
-from supervisor import summary as summary_mod
+from supervisor.reference import inprocess
+from supervisor.results import summary as summary_mod
 from uuvsim import node, scenario
 from uuvsim.files import write_json
 from uuvsim.scenario import Scenario

@@ -1,13 +1,14 @@
 """The ``supervisor`` command line (docs/architecture.md section 1).
 
 ``up`` runs a scenario; ``kill I``, ``restart I``, ``stop I``, ``cont I``, ``status`` and
-``resume`` (a run started ``--paused``) talk to
-a running supervisor over Zenoh, found by ``--run ID`` or as the only run going on this machine
-(with the run's own ``cli`` credentials); ``router`` runs a standalone Zenoh router with
-authentication and access control, for runs across hosts (supervisor.router);
-``reproduce`` runs the paper reproductions (supervisor.reproduce); ``bench`` times a scenario
-in-process and through the processes (supervisor.bench); ``report DIR`` draws a run's figures
-(supervisor.report); ``sweep`` runs a grid of parameters and seeds (supervisor.sweep).
+``resume`` (a run started ``--paused``) talk to a running supervisor over Zenoh, found by
+``--run ID`` or as the only run going on this machine (with the run's own ``cli``
+credentials); ``router`` runs a standalone Zenoh router with authentication and access
+control, for runs across hosts (supervisor.run.router); the studies are modules of
+supervisor.studies, each with its own ``main``: ``reproduce`` runs the paper reproductions,
+``bench`` times a scenario in-process and through the processes, ``report DIR`` draws a
+run's figures, ``sweep`` runs a grid of parameters and seeds, ``margin`` the spread of the
+outer solvers' costs.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ import threading
 import time
 from pathlib import Path
 
-from supervisor import fleet, launcher, router, summary
+from supervisor.results import summary
+from supervisor.run import fleet, launcher, router
 from uuvsim import access, bus, node, scenario, topics
 
 
@@ -308,7 +310,7 @@ def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] and argv[0] in TOOLS:
         # imported on demand: matplotlib, dask and the like load only for the tool that needs them
-        importlib.import_module(f"supervisor.{argv[0]}").main(argv[1:])
+        importlib.import_module(f"supervisor.studies.{argv[0]}").main(argv[1:])
         return
     p = build_parser()
     args = p.parse_args(argv)

@@ -3,7 +3,7 @@
 The supervisor opens the Zenoh router on 127.0.0.1 (kernel-chosen port), with per-run
 credentials and the run's access control (uuvsim.access), unless ``--connect`` names an
 existing router (then ``--credentials`` is that router's folder, from ``supervisor router``). It
-starts ``ocean``, ``leader``, ``channel`` and one ``vehicle`` per follower (supervisor.fleet),
+starts ``ocean``, ``leader``, ``channel`` and one ``vehicle`` per follower (supervisor.run.fleet),
 and subscribes to ``plant``, ``telemetry``, ``channel`` and ``health``: it is the only writer of
 ``run.rrd`` and ``summary.json``. Children are ended by their PIDs (SIGTERM, then SIGKILL), also
 when the supervisor is interrupted; their logs are ``<role>.log`` in the run folder.
@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from channel import core as channel_core
-from leader.path import ReferencePath
-from supervisor import inprocess
-from supervisor import summary as summary_mod
-from supervisor.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
-from supervisor.recording import Recorder
-from supervisor.series import SeriesWriter
+from supervisor.reference import inprocess
+from supervisor.results import summary as summary_mod
+from supervisor.results.recording import Recorder
+from supervisor.results.series import SeriesWriter
+from supervisor.run.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
 from uuvsim import access, bus, codec, node, topics
+from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
 
 log = logging.getLogger("supervisor")

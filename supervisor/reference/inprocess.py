@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from channel import core as channel_core
-from leader.path import ReferencePath, leader_packet
 from ocean.plant import FleetPlant
-from supervisor.summary import SummaryBuilder
+from supervisor.results.summary import SummaryBuilder
 from uuvsim import codec, topics
+from uuvsim.path import ReferencePath, leader_packet
 from uuvsim.scenario import Fault, Scenario
 from vehicle.controller import DrmpcController, StepOutput
 
@@ -54,7 +54,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     """Runs ``scenario`` to the end (or until ``stop()``) and returns its summary.
 
     ``controllers``: a dict to fill with the run's controllers, for a diagnostic that looks at
-    them afterwards (supervisor.margin)."""
+    them afterwards (supervisor.studies.margin)."""
     start = time.perf_counter()
     plant = FleetPlant(scenario)
     channel = channel_core.make(scenario)

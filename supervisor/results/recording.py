@@ -42,12 +42,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from leader.path import ReferencePath
 from ocean.plant import current_field
-from supervisor.colours import LEADER as LEADER_COLOUR
-from supervisor.colours import colour
+from supervisor.results.colours import LEADER as LEADER_COLOUR
+from supervisor.results.colours import colour
 from uuvsim import codec
 from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES, rotation
+from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
 
 APP_ID = "uuv-formation"
