@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from supervisor.results.summary import SETTLE_S, SummaryBuilder
+from supervisor.results.summary import SETTLE_S, SummaryBuilder, table
 
 
 def test_the_full_eta_error_wraps_angles_and_the_position_error_ignores_them(smoke):
@@ -35,3 +35,30 @@ def test_errors_before_30s_do_not_count(smoke):
     b.add_step(0, {i: eta0 + 1.0 for i in smoke.follower_ids}, eta0)
     f = b.build(1.0)["followers"]
     assert all(v["max_eta_error_after_30s"] is None for v in f.values())
+
+
+def _run(smoke, off_m):
+    """Summary of 200 steps: every follower 1 m off its slot until step 100, then ``off_m[i]``
+    (m) off."""
+    b = SummaryBuilder(smoke, "in-process")
+    eta0 = np.zeros(5)
+    for k in range(200):
+        b.add_step(k, {i: eta0 + np.asarray(smoke.follower(i).offset)
+                       + [1.0 if k < 100 else off_m[i], 0, 0, 0, 0]
+                       for i in smoke.follower_ids}, eta0)
+    return b.build(1.0)
+
+
+def test_the_first_table_leads_with_what_happened(smoke):
+    # every follower settles at step 100 (20 s) and ends within 0.02 m: a success, said first
+    lines = table(_run(smoke, dict.fromkeys(smoke.follower_ids, 0.02))).splitlines()
+    assert lines[0] == ("formation: all 3 followers settled within 0.1 m of their slots (the "
+                        "last, UUV1, at 20.0 s) and ended within 0.0200 m")
+    assert lines[2].split() == ["settled", "(<", "0.1", "m)", "at", "20.0", "s", "20.0", "s",
+                                "20.0", "s"]
+    # one that is still 0.5 m off is named, and its column says so
+    off = {**dict.fromkeys(smoke.follower_ids, 0.02), 3: 0.5}
+    lines = table(_run(smoke, off)).splitlines()
+    assert lines[0] == ("formation: not settled after 40.0 s: UUV3 (0.50 m off); the others "
+                        "within 0.1 m")
+    assert lines[2].endswith("not yet")

@@ -259,18 +259,48 @@ def cell(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
+def settled(follower: dict) -> bool:
+    """Whether a follower of a summary ended within SETTLED_BELOW_M of its slot (it settled, at
+    its ``settle_time_s``)."""
+    final = follower["final_error_m"]
+    return final is not None and final < SETTLED_BELOW_M
+
+
+def verdict(summary: dict) -> str:
+    """One line on the formation: whether every follower settled within SETTLED_BELOW_M of its
+    slot, when the last one did, and how far off each one ended."""
+    f = summary["followers"]
+    t = summary["steps"] * summary["dt_s"]
+    off = [i for i, v in f.items() if not settled(v)]
+    if off:
+        names = ", ".join(f"UUV{i} ({cell(f[i]['final_error_m'], '.2f')} m off)" for i in off)
+        rest = f"; the others within {SETTLED_BELOW_M} m" if len(off) < len(f) else ""
+        return f"formation: not settled after {t:.1f} s: {names}{rest}"
+    last = max(f, key=lambda i: f[i]["settle_time_s"])
+    worst = max(v["final_error_m"] for v in f.values())
+    return (f"formation: all {len(f)} followers settled within {SETTLED_BELOW_M} m of their "
+            f"slots (the last, UUV{last}, at {f[last]['settle_time_s']:.1f} s) and ended within "
+            f"{worst:.4f} m")
+
+
 def table(summary: dict) -> str:
-    """A Table-1-style printout: broadcasts and errors per follower."""
+    """A Table-1-style printout: first what happened (a verdict; when each follower settled and
+    its error at the end), then the paper's broadcasts and errors after 30 s, and the counters,
+    per follower."""
     ids = list(summary["followers"])
     rows = [("", *[f"UUV{i}" for i in ids])]
     f = summary["followers"]
+    rows.append((f"settled (< {SETTLED_BELOW_M} m) at",
+                 *[cell(f[i]["settle_time_s"], ".1f") + " s" if settled(f[i]) else "not yet"
+                   for i in ids]))
+    rows.append(("error at the end (m)", *[cell(f[i]["final_error_m"], ".4f") for i in ids]))
     # what a periodic controller (H = 1) would send: one broadcast per step (Table 1's row)
     rows.append(("Periodic (1 per step)", *[str(summary["steps"]) for _ in ids]))
     rows.append(("Self-triggered", *[str(f[i]["broadcasts"]) for i in ids]))
-    rows.append(("max err t>=30s (m)", *[cell(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
-    rows.append(("rms err t>=30s (m)", *[cell(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
-    rows.append(("settled (< 0.1 m) at", *[cell(f[i]["settle_time_s"], ".1f") + " s"
-                                           for i in ids]))
+    rows.append((f"max err t>={SETTLE_S:.0f}s (m)",
+                 *[cell(f[i]["max_error_after_30s_m"], ".4f") for i in ids]))
+    rows.append((f"rms err t>={SETTLE_S:.0f}s (m)",
+                 *[cell(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
     rows.append(("outer budget hits", *[str(f[i].get("outer_budget_hits", 0)) for i in ids]))
     rows.append(("clamped commands", *[str(f[i].get("clamped_commands", 0)) for i in ids]))
@@ -278,8 +308,9 @@ def table(summary: dict) -> str:
     rows.append(("lost-link steps", *[str(f[i].get("lost_link_steps", 0)) for i in ids]))
     rows.append(("silent steps", *[str(f[i].get("silent_steps", 0)) for i in ids]))
     widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
-    lines = ["  ".join(cell.rjust(w) if c else cell.ljust(w)
-                       for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
+    lines = [verdict(summary)]
+    lines += ["  ".join(cell.rjust(w) if c else cell.ljust(w)
+                        for c, (cell, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
     lines.append(f"channel: {channel_text(summary['channel'])}; rejected messages "
                  f"{rejected_text(summary['rejected_messages'])}"
                  f"{_foreign(summary)}; "
