@@ -188,29 +188,17 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     if args.credentials and not (args.credentials / "supervisor.json").is_file():
         p.exit(2, f"{p.prog}: error: --credentials {args.credentials}: no supervisor.json "
                   f"(a folder written by 'python -m supervisor router')\n")
-    out_dir = args.out or launcher.default_out_dir(sc)
-    if out_dir.exists() and any(out_dir.iterdir()):
-        p.exit(2, f"{p.prog}: error: --out {out_dir}: folder exists and is not empty "
-                  f"(choose another; nothing was overwritten)\n")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    # what the run ran, resolved; the processes load it (so --set, --seed, --faults-from and
-    # the rest reach every one of them)
-    path = scenario.write_json(sc, out_dir / "scenario.json")
-    run_id = args.run or launcher.run_id_for(out_dir)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    record = not args.no_record
-    if args.in_process:
-        result = launcher.run_in_process(sc, out_dir, run_id, stop, record)
-        status = 130 if stop.is_set() else 0
-    else:
-        result, status = launcher.run_processes(sc, path, out_dir, run_id, stop, args.connect,
-                                                args.deadline, record,
-                                                args.speed if args.realtime else None,
-                                                args.credentials, args.tls, start,
-                                                args.paused)
-    summary.write(result, out_dir)
+    try:
+        out_dir, result, status = launcher.start(
+            sc, args.out, in_process=args.in_process, record=not args.no_record, stop=stop,
+            run_id=args.run, connect=args.connect, deadline_s=args.deadline,
+            realtime=args.speed if args.realtime else None, credentials=args.credentials,
+            tls=args.tls, only=start, paused=args.paused)
+    except launcher.RunFolderError as err:
+        p.exit(2, f"{p.prog}: error: --out {err}\n")
     print(summary.table(result))
     print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
     return status

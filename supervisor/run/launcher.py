@@ -28,6 +28,7 @@ from supervisor.results.recording import Recorder
 from supervisor.results.series import SeriesWriter
 from supervisor.run.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
 from uuvsim import access, bus, codec, node, topics
+from uuvsim import scenario as scenario_mod
 from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
 
@@ -456,6 +457,41 @@ def _hold_for_fault(b: bus.Bus, at: str) -> int:
     if "error" in answer:
         raise ValueError(answer["error"])
     return int(answer["step"])
+
+
+class RunFolderError(ValueError):
+    """A run folder that would overwrite something."""
+
+
+def start(scenario: Scenario, out_dir: Path | None = None, *, in_process: bool = False,
+          record: bool = True, stop: threading.Event | None = None, run_id: str | None = None,
+          connect: str | None = None, deadline_s: float = node.DEFAULT_DEADLINE_S,
+          realtime: float | None = None, credentials: Path | None = None,
+          tls: tuple[Path, Path, Path] | None = None, only: set[str] | None = None,
+          paused: bool = False) -> tuple[Path, dict, int]:
+    """What ``supervisor up`` does with a resolved scenario, for the command line and
+    supervisor.api alike: a new run folder (``out_dir``, by default runs/<time>-<name>; one
+    that holds anything is refused with RunFolderError, nothing overwritten), the scenario it
+    ran (``scenario.json``, which the processes load), the run in-process or through the
+    processes (run_in_process / run_processes: the options are theirs), and ``summary.json``.
+    Returns (the folder, the summary, the exit status)."""
+    out_dir = out_dir or default_out_dir(scenario)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise RunFolderError(f"{out_dir}: folder exists and is not empty (choose another; "
+                             f"nothing was overwritten)")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = scenario_mod.write_json(scenario, out_dir / "scenario.json")
+    run_id = run_id or run_id_for(out_dir)
+    stop = stop or threading.Event()
+    if in_process:
+        result = run_in_process(scenario, out_dir, run_id, stop, record)
+        status = 130 if stop.is_set() else 0
+    else:
+        result, status = run_processes(scenario, path, out_dir, run_id, stop, connect,
+                                       deadline_s, record, realtime, credentials, tls, only,
+                                       paused)
+    summary_mod.write(result, out_dir)
+    return out_dir, result, status
 
 
 def default_out_dir(scenario: Scenario) -> Path:

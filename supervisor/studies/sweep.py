@@ -87,9 +87,18 @@ def grid(base: str, settings: list[str], seeds: list[int] | None,
         key, values = scenario.parse_setting(text)
         if key in axes:
             raise SweepError(f"--set {key}: given twice (list its values once: {key}=a,b)")
-        if key == "seed":
-            raise SweepError("--set seed: use --seeds")
         axes[key] = values
+    return cases_of(base, axes, seeds, duration_s)
+
+
+def cases_of(base: str, axes: dict[str, list], seeds: list[int] | None,
+             duration_s: float | None = None) -> list[dict]:
+    """The cases of the grid of ``axes`` (dotted key -> its values) and ``seeds`` (grid)."""
+    if "seed" in axes:
+        raise SweepError("--set seed: use --seeds")
+    empty = [key for key, values in axes.items() if not list(values)]
+    if empty:
+        raise SweepError(f"--set {empty[0]}: no values")
     cases = []
     for combo in itertools.product(*axes.values()):
         sc = scenario.load(base, dict(zip(axes, combo, strict=True)))
@@ -239,6 +248,12 @@ def execute(cases: list[dict], folder: Path, jobs: int, cluster: str | None = No
 
 
 def _on_cores(todo: list[dict], jobs: int, finished: Callable[[dict], None]) -> None:
+    """The cases on this machine: one at a time in this process (``jobs`` = 1: no pool, so
+    that a script or a notebook may call it as it is), else in a pool of fresh processes."""
+    if jobs == 1:
+        for case in todo:
+            finished(run_case(case))
+        return
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
         futures = [pool.submit(run_case, c) for c in todo]
