@@ -108,25 +108,25 @@ RESERVATION_OFFSET_LIMIT = 4095
 RESERVATION_SLOTS_LIMIT = 15
 #: A ``reservation`` or ``csma`` slot (by default) fits a settled plan's frame: the held moves
 #: of an interval of H_max left out, every move sent within +-1 unit (2 bits), no correction,
-#: and a reservation (frames of sim2 after its approach: 45-50 bytes, README "Acoustic
-#: channel"); a longer frame takes more slots.
+#: and a reservation (frames of sim2 after its approach: 45-50 bytes, docs/results.md); a longer
+#: frame takes more slots.
 SETTLED_MOVE_BITS = 2
 #: CSMA's binary exponential backoff: a frame first senses the medium 0..2^F - 1 slots after
 #: it is made (F the first exponent: nodes that trigger in the same step would otherwise all
 #: find it free at once), and after its n-th busy sense, once the sound it hears has passed,
 #: 0..2^(n + B) - 1 slots later (B the busy exponent; n + B at most the last). Measured on
-#: sim2-acoustic (README "Acoustic channel"): larger windows trade collisions for late frames.
+#: sim2-acoustic (docs/channel.md): larger windows trade collisions for late frames.
 CSMA_FIRST_EXPONENT = 5
 CSMA_BUSY_EXPONENT = 2
 CSMA_MAX_EXPONENT = 7
 #: CSMA's slot (s) by default with ``csma_backoff = "ordered"``: longer than twice the sound's
 #: time between any two of sim2's nodes (5 m offsets: at most about 10 m, 7 ms), so that a node
 #: hears the one a place before it before its own place comes; 12, 15 and 18 ms delivered
-#: alike on sim2-acoustic-csma over 300 s (README "Acoustic channel").
+#: alike on sim2-acoustic-csma over 300 s (docs/channel.md).
 CSMA_ORDERED_SLOT_S = 0.015
 #: CSMA's slot (s) by default with ``csma_backoff = "random"``: of the slots measured on
 #: sim2-acoustic over 300 s (30, 10, 5 and 2 ms, each with its best exponents), 5 ms delivered
-#: most (README "Acoustic channel"): about the sound's time over sim2's 5-10 m spacing.
+#: most (docs/channel.md): about the sound's time over sim2's 5-10 m spacing.
 CSMA_SLOT_S = 0.005
 #: A reservation is drawn at random among this many free runs, the earliest ones (AIS's
 #: candidate set has at least 4 slots): the first free one, taken by every node alike, keeps
@@ -134,7 +134,7 @@ CSMA_SLOT_S = 0.005
 #: others' reservations. A fresh draw for every frame rather than AIS's keeping of a slot for
 #: 3-7 frames: two nodes that collided keep colliding while they keep their slots (neither hears
 #: the other), and the nodes that missed both reservations pile in; 8 rather than 4 parts the
-#: nodes that choose at once where sim2's fleet turns its corner (README "Acoustic channel").
+#: nodes that choose at once where sim2's fleet turns its corner (docs/results.md).
 RESERVATION_CANDIDATES = 8
 
 

@@ -14,7 +14,7 @@ from rerun.chunk import RrdReader
 from tests.test_current_runs import _column, _up
 from tests.test_integration import SAME
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 
@@ -72,7 +72,7 @@ def test_smoke_acoustic_through_processes_equals_in_process(tmp_path):
 def test_the_compact_frame_leaves_the_formation_as_it_was(tmp_path):
     """The same smoke run with float64 and with compact packets (the uniform model, so only the
     packet differs): every follower in formation by 30 s keeps its max and RMS error within 2 mm
-    (README "Acoustic channel": on sim2 the two differ by 0.4 mm; here 0.9 mm). UUV3 is still
+    (docs/results.md: on sim2 the two differ by 0.4 mm; here 0.9 mm). UUV3 is still
     approaching then, 1.9 m off, on its outer solver's budget iterates, which do not follow
     their inputs smoothly: within 5 % (measured 8.5 mm of 1.89 m max, 30 mm of 0.79 m RMS)."""
     runs = {packet: _up(tmp_path / packet, "--scenario", "smoke", "--in-process", "--no-record",

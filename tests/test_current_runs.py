@@ -15,7 +15,7 @@ from rerun.chunk import RrdReader
 from supervisor.results.recording import CURRENT_ARROW_S
 from tests.test_integration import RUN_TIMEOUT_S, SAME
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 KILLED_AT_S = 30.0

@@ -20,7 +20,7 @@ from rerun.chunk import RrdReader
 from tests.conftest import pid_alive
 from uuvsim import access, bus, codec, scenario, topics
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 TIMEOUT_S = 240

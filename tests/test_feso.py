@@ -38,7 +38,7 @@ def test_estimate_is_zero_without_disturbance(smoke):
 
 def test_the_papers_gains_are_too_slow_here(smoke):
     """Why the scenarios do not use b = (0.4, 0.2, 0.001): after 80 s the estimate is still far
-    off (README "Choices"). This test fails if that stops being true."""
+    off (docs/choices.md). This test fails if that stops being true."""
     paper = dataclasses.replace(smoke.controller.feso, b1=0.4, b2=0.2, b3=0.001)
     history, _ = _estimate(paper, np.array([100.0, 0, 0, 0, 0]), np.array([40.0, 0, 0, 0, 0]))
     assert abs(history[-1][0] - 40.0) > 10.0

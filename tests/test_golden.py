@@ -6,7 +6,7 @@ covered too) and compares its summary.json, less the fields that measure the mac
 (``MACHINE_FIELDS``), with ``tests/golden/<case>.json``. A change that moves a result fails
 here, naming every field that moved, old and new; a change meant to move them re-makes the
 files with ``python -m pytest -m slow tests/test_golden.py --bless`` and says, in its commit,
-which numbers moved and why (README "Tests").
+which numbers moved and why (docs/running.md "Tests").
 """
 
 from __future__ import annotations
@@ -85,7 +85,8 @@ def test_summary_is_the_golden_one(case, summaries, request):
         path.write_text(json.dumps({"scenario": name, "duration_s": duration, "summary": got},
                                    indent=1, sort_keys=True) + "\n")
         return
-    assert path.exists(), f"{path} is missing: make it with pytest --bless (README 'Tests')"
+    assert path.exists(), (f"{path} is missing: make it with pytest --bless "
+                           f"(docs/running.md 'Tests')")
     want = json.loads(path.read_text())["summary"]
     moved = differences(want, got)
     assert not moved, (f"{case}: {len(moved)} field(s) moved from {path.name} (if meant, "

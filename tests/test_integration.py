@@ -18,7 +18,7 @@ from rerun.chunk import RrdReader
 
 from tests.conftest import pid_alive, wait_step
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 RUN_TIMEOUT_S = 240

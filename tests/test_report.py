@@ -12,7 +12,7 @@ from PIL import Image
 from supervisor.studies import report
 from tests.test_integration import RUN_TIMEOUT_S
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 

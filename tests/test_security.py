@@ -24,7 +24,7 @@ from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME
 from uuvsim import access, bus, codec, model, scenario, topics
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 #: How long an outsider tries to connect before giving up (ms).

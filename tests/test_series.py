@@ -15,7 +15,7 @@ import pytest
 from supervisor.results.summary import SETTLE_S
 from tests.test_integration import RUN_TIMEOUT_S
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 

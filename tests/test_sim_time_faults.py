@@ -19,7 +19,7 @@ from tests.test_faults import _cli, _finish, _run_id, _summary, _wait_step
 from tests.test_integration import RUN_TIMEOUT_S
 from uuvsim import scenario, topics
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 

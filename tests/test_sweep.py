@@ -18,7 +18,7 @@ from supervisor.studies import sweep
 from tests.test_integration import RUN_TIMEOUT_S
 from uuvsim import threads
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 #: Long enough for errors after 30 s to exist (summary.SETTLE_S), short enough for the suite.

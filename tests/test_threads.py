@@ -9,7 +9,7 @@ import pytest
 
 from uuvsim import threads
 
-#: Whole-fleet runs: the slow tier (README "Tests").
+#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
 pytestmark = pytest.mark.slow
 
 

@@ -36,7 +36,7 @@ so only the rounding of nu drifts it and it needs few corrections; the leader's 
 not obey f1 where its path turns a corner (the pitch jumps where the spiral meets the line), and
 gets a correction there. For N = 15: 38 bytes plus the moves (at most 73 bytes of them, every
 move of every component at 8 bits, and 10 per correction), against 1245 as float64 (measured
-sizes: README "Acoustic channel").
+sizes: docs/results.md).
 """
 
 from __future__ import annotations

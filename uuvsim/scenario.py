@@ -100,11 +100,11 @@ class ControllerConfig:
     auxiliary_law: bool = True
     #: R of the auxiliary law's Riccati equation (eq. 23): "normalised", R2 on tau / tau_max
     #: (R = R2 / tau_max^2, as the inner QP weighs thrust), or "newtons", R2 on the force itself
-    #: (the paper's R2 read literally). README "Choices" has both measured.
+    #: (the paper's R2 read literally). docs/choices.md has both measured.
     auxiliary_weight: Literal["normalised", "newtons"] = "normalised"
     #: eta(1 | t_k) of the outer prediction: from the free nu(0 | t_k) ("free", the paper's
     #: eq. 17 as written) or from the velocity the vehicle has at t_k ("applied": the inner loop
-    #: acts on nu(k + 1) at the earliest, so nu(0 | t_k) is never applied). README "Choices".
+    #: acts on nu(k + 1) at the earliest, so nu(0 | t_k) is never applied). docs/choices.md.
     first_move: Literal["free", "applied"] = "free"
     #: A follower forwards the newest leader packet it holds (with the leader's own stamp)
     #: inside its own broadcast, so that followers that do not hear the leader take eta_0 from
@@ -122,7 +122,7 @@ class ControllerConfig:
     #: neighbour (issue 24; vehicle.controller.leader_reference): "extrapolate" rolls the last
     #: one on in a straight line for as long as it hears nothing; "hold" holds its last
     #: predicted pose beyond its horizon; "path" takes the scenario's leader path
-    #: ([[leader.segments]]) as a mission plan every vehicle carries. README "Choices".
+    #: ([[leader.segments]]) as a mission plan every vehicle carries. docs/choices.md.
     lost_link: Literal["extrapolate", "hold", "path"] = "path"
     #: When a follower first triggers after it (re)starts (issue 24): "aligned", at once (the
     #: paper); "staggered", follower i i mod H_max steps later, so that the fleet's periodic
@@ -298,7 +298,7 @@ class ChannelConfig:
         if self.min_delay == 0:
             raise ScenarioError(f"{where}.min_delay: 0 is not supported: every controller "
                                 f"computes step k at the same time, so a packet sent at step k "
-                                f"is heard at step k + 1 at the earliest (README \"Choices\")")
+                                f"is heard at step k + 1 at the earliest (docs/choices.md)")
         _positive_int(self.min_delay, f"{where}.min_delay")
         if self.min_delay > self.t_max:
             raise ScenarioError(f"{where}.min_delay: must not exceed t_max ({self.t_max})")

@@ -10,7 +10,7 @@ f2 of eq. 17 linearised at nu_bar, nu(s+1) = A nu(s) + B tau(s) + c:
 The applied thrust is tau' = sat(tau_bar(0) + kappa (nu_bar - nu) - tau_d_hat) (eqs. 24-25 with
 the FESO compensation), and nu_bar advances with the nominal model and tau_bar(0).
 
-Choices (README "Choices"):
+Choices (docs/choices.md):
 
 - R2 weighs the thrust normalised by tau_max: the paper's R2 = 1e-3 on newtons would make 100 N
   of surge thrust cost as much as a 3.2 m/s surge velocity error (Q2_u = 1: 1e-3 x 100^2 =
@@ -21,7 +21,7 @@ Choices (README "Choices"):
   kappa = (R + B'PB)^-1 B'PA, so that A - B kappa is stable; it is the LQR ancillary law of
   tube MPC, which is what eqs. 24-26 describe. R is R2 / tau_max^2 (``auxiliary_weight =
   "normalised"``, the default: kappa_u ~ 996 N s/m, A - B kappa nearly deadbeat) or R2 on
-  newtons (``"newtons"``: kappa_u ~ 6.6 N s/m, eigenvalues 0.76-0.93); README "Choices" has
+  newtons (``"newtons"``: kappa_u ~ 6.6 N s/m, eigenvalues 0.76-0.93); docs/choices.md has
   both measured on sim1 and sim2.
 - kappa is computed once, at nu = 0, not at the QP's nu_bar: over the whole nu_max box the
   normalised gain keeps A(nu) - B kappa stable (spectral radius at most 0.38; A(nu) alone

@@ -13,7 +13,7 @@ Problem P_{i,1} of UUV_i at a trigger step, over N steps with the Euler kinemati
 with eta_i0(s) = eta(s) - eta_0(s) - Delta_i and eta_ij(s) = eta(s) - eta_j(s) - (Delta_i -
 Delta_j). The interval weights are w_s = 1/hbar for s < H and 1 after (eq. 18).
 
-Choices where the paper is open (README "Choices"):
+Choices where the paper is open (docs/choices.md):
 
 - the terminal set Omega_i1 of eq. 19 is a soft constraint (exact penalty rho on a slack): from
   20 m away no velocity sequence reaches it in N steps, and a hard constraint would make the

@@ -1,7 +1,7 @@
 """``python -m supervisor router``: a standalone Zenoh router from the package itself.
 
-For runs across hosts (README "On several hosts"): it listens on ``--listen``, admits only the
-users of its credentials folder (written at first start, or reused: routers linked to each
+For runs across hosts (docs/running.md "On several hosts"): it listens on ``--listen``, admits
+only the users of its credentials folder (written at first start, or reused: routers linked to each
 other share one folder, copied to each host after the router it links to has started, since
 that router writes its id there), applies the access control of :func:`uuvsim.access.acl` for
 any run with the followers of ``--scenario``, and links to the routers of ``--connect``.
