@@ -73,12 +73,13 @@ def test_in_own_frame():
 
 
 def test_the_tube_resets_when_the_nominal_velocity_drifts_too_far(smoke):
-    """The inner QP runs from nu_bar, reset to the measurement beyond TUBE_RESET (m/s, rad/s)
+    """The inner QP runs from nu_bar, reset to the measurement beyond tuning.tube_reset (m/s, rad/s)
     and kept within it."""
     from vehicle import controller as ctl
 
     eta, nu = np.array([0.0, 50.0, 0.0, 0.0, 0.0]), np.zeros(5)
-    for offset, reset in ((ctl.TUBE_RESET + 0.1, True), (ctl.TUBE_RESET - 0.1, False)):
+    tube = smoke.controller.tuning.tube_reset
+    for offset, reset in ((tube + 0.1, True), (tube - 0.1, False)):
         c = ctl.DrmpcController(smoke, 1)
         c.step(0, eta, nu, [])
         c.nu_bar = nu + np.array([offset, 0, 0, 0, 0])

@@ -37,7 +37,7 @@ def test_every_constraint_holds(problem, interval):
         np.testing.assert_allclose(sol.eta[s + 1], model.euler_eta(sol.eta[s], sol.nu[s],
                                                                    0.2), atol=1e-7)
     np.testing.assert_allclose(sol.eta[0], eta0)
-    assert np.all(np.abs(sol.eta[:, model.THETA]) <= outer.THETA_LIMIT + 1e-3)
+    assert np.all(np.abs(sol.eta[:, model.THETA]) <= c.tuning.theta_limit + 1e-3)
     # "held": the velocity reference does not move inside the interval.
     assert np.abs(sol.dnu[1:interval]).max(initial=0.0) <= tol
 
@@ -85,7 +85,7 @@ def test_stage_weights(problem):
 
 # --- Gauss-Newton (the default) against ipopt (the reference) ----------------------------------
 
-#: Where Gauss-Newton converged (step below GN_STEP_TOL = 1e-5), its cost agrees with ipopt's
+#: Where Gauss-Newton converged (step below tuning.gn_step_tol = 1e-5), its cost agrees with ipopt's
 #: (tol 1e-7) to this relative accuracy and its first move to this absolute accuracy (m/s, rad/s).
 GN_COST_RTOL = 1e-5
 GN_MOVE_ATOL = 1e-4

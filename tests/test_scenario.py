@@ -215,3 +215,17 @@ def test_a_broken_scenario_json_is_an_error(tmp_path):
     bad.write_text("[1, 2]")
     with pytest.raises(scenario.ScenarioError, match="expected a JSON object"):
         scenario.load(str(bad))
+
+
+def test_the_solvers_tunables_are_scenario_keys():
+    """controller.tuning: checked, and a sweep can vary them (the defaults are the solvers')."""
+    sc = scenario.load("smoke", {"controller.tuning.gn_step_tol": 1e-4,
+                                 "controller.tuning.ipopt_max_iter": 50})
+    assert sc.controller.tuning.gn_step_tol == 1e-4 and sc.controller.tuning.ipopt_max_iter == 50
+    assert scenario.load("smoke").controller.tuning.compensation_share == 0.8
+    for key, value, message in (("theta_limit", 2.0, "theta_limit: must be in"),
+                                ("compensation_share", 1.5, "compensation_share"),
+                                ("gn_min_step", 0.0, "gn_min_step"),
+                                ("ipopt_max_iter", 0, "ipopt_max_iter")):
+        with pytest.raises(scenario.ScenarioError, match=message):
+            scenario.load("smoke", {f"controller.tuning.{key}": value})

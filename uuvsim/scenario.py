@@ -66,6 +66,63 @@ class FesoConfig:
 
 
 @dataclass(frozen=True)
+class TuningConfig:
+    """The solvers' numerical settings (``[controller.tuning]``; vehicle.outer, vehicle.inner,
+    vehicle.controller): not the paper's parameters, and rarely worth changing, but each one a
+    key a sweep can vary. Iteration limits only: no setting is a time."""
+
+    #: The outer prediction's pitch bound (rad), kept away from J(eta)'s singularity at pi/2;
+    #: soft, a squared hinge of weight ``theta_penalty`` (a vehicle restarted after it drifted
+    #: with no thrust may be pitched beyond it, and a hard bound would leave it no plan).
+    theta_limit: float = 1.0
+    theta_penalty: float = 1e3
+    #: Gauss-Newton: converged when the step (infinity norm over every variable) is below this
+    #: (its iteration limits: ``outer_iterations`` and ``outer_budget``).
+    gn_step_tol: float = 1e-5
+    #: The smallest step length of its backtracking line search.
+    gn_min_step: float = 1.0 / 64
+    #: The condensed Hessian's regularisation, and the curvature given to the slack (it has
+    #: none; daqp needs a positive definite Hessian).
+    gn_regularisation: float = 1e-9
+    gn_slack_curvature: float = 1e-6
+    #: A QP step without the nu box is taken if it leaves nu inside the box to this accuracy
+    #: (daqp's primal tolerance), else the QP is solved with the box.
+    nu_box_slack: float = 1e-9
+    #: A converged plan meets the dynamics and the bounds of eq. 19 to this accuracy.
+    feasibility_tol: float = 1e-6
+    #: ipopt (``controller.solver = "ipopt"``): its tolerances and its iteration limit.
+    ipopt_tol: float = 1e-7
+    ipopt_acceptable_tol: float = 1e-5
+    ipopt_acceptable_iter: int = 3
+    ipopt_max_iter: int = 300
+    #: The share of tau_max the disturbance compensation may take, so that the inner QP keeps
+    #: some authority.
+    compensation_share: float = 0.8
+    #: The inner loop's nominal velocity is reset to the measured one when they drift further
+    #: apart (m/s, rad/s, infinity norm).
+    tube_reset: float = 0.5
+
+    def check(self, where: str) -> None:
+        if not 0.0 < self.theta_limit < math.pi / 2:
+            raise ScenarioError(f"{where}.theta_limit: must be in (0, pi/2) rad, got "
+                                f"{self.theta_limit}")
+        for name in ("theta_penalty", "gn_step_tol", "gn_regularisation", "gn_slack_curvature",
+                     "feasibility_tol", "ipopt_tol", "ipopt_acceptable_tol", "tube_reset"):
+            if getattr(self, name) <= 0:
+                raise ScenarioError(f"{where}.{name}: must be positive, got "
+                                    f"{getattr(self, name)}")
+        if not 0.0 < self.gn_min_step <= 1.0:
+            raise ScenarioError(f"{where}.gn_min_step: must be in (0, 1], got {self.gn_min_step}")
+        if self.nu_box_slack < 0:
+            raise ScenarioError(f"{where}.nu_box_slack: must be >= 0, got {self.nu_box_slack}")
+        if not 0.0 <= self.compensation_share <= 1.0:
+            raise ScenarioError(f"{where}.compensation_share: must be in [0, 1], got "
+                                f"{self.compensation_share}")
+        _positive_int(self.ipopt_acceptable_iter, f"{where}.ipopt_acceptable_iter")
+        _positive_int(self.ipopt_max_iter, f"{where}.ipopt_max_iter")
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """The DRMPC of paper section 3 with the section 4 parameters."""
 
@@ -129,6 +186,7 @@ class ControllerConfig:
     #: phases do not coincide on a shared medium by construction. Rule (20) decides after.
     phase: Literal["aligned", "staggered"] = "aligned"
     feso: FesoConfig = field(default_factory=FesoConfig)
+    tuning: TuningConfig = field(default_factory=TuningConfig)
 
     def check(self, where: str) -> None:
         _positive_int(self.horizon, f"{where}.horizon")
@@ -152,6 +210,7 @@ class ControllerConfig:
             if getattr(self, name) < 0:
                 raise ScenarioError(f"{where}.{name}: must be >= 0")
         self.feso.check(f"{where}.feso")
+        self.tuning.check(f"{where}.tuning")
 
 
 @dataclass(frozen=True)

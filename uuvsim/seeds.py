@@ -12,12 +12,12 @@ import numpy as np
 PERTURBATION = 1
 #: ocean.plant: a follower's start drawn in the start box (ids: the follower).
 INITIAL_STATE = 2
-#: ocean.current: each component of the scenario's current (ids: its index).
-CURRENT = 3
-#: channel: each link j -> i (ids: j, i). The same number as the current's (so it was first
-#: written, and changing it would change every run). The streams still differ, but only
-#: because a receiver i is never 0 (the virtual leader hears nobody): SeedSequence pads its
-#: entropy with zeros, so a component n's [seed, 3, n] is the link (n, 0)'s [seed, 3, n, 0].
+#: ocean.current: each component of the scenario's current (ids: its index). 3 until issue 23,
+#: the links' number: the streams differed only because the virtual leader never receives
+#: (SeedSequence pads with zeros, so component n's [seed, 3, n] was link (n, 0)'s [seed, 3, n,
+#: 0]); a number of its own since (the currents' runs changed once, blessed with it).
+CURRENT = 13
+#: channel: each link j -> i (ids: j, i).
 LINKS = 3
 #: channel.physical: each node's own draws, the ALOHA jitter (ids: the node).
 NODES = 4

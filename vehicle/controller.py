@@ -35,9 +35,6 @@ from vehicle import inner, outer
 from vehicle.feso import Feso
 from vehicle.neighbours import NeighbourTable, operating_area, shifted
 
-#: The nominal velocity is reset to the measured one when they drift further apart (m/s, rad/s).
-TUBE_RESET = 0.5
-
 
 @dataclass(frozen=True)
 class StepOutput:
@@ -283,11 +280,11 @@ class DrmpcController:
             nu_ref = self.plan_nu[idx]
         neighbour_nu = [None if nb is None else in_own_frame(nb[0], nb[1], eta)
                         for nb in self.neighbour_predictions(k, eta[model.PSI])]
-        if np.max(np.abs(self.nu_bar - nu)) > TUBE_RESET:
+        if np.max(np.abs(self.nu_bar - nu)) > c.tuning.tube_reset:
             self.nu_bar = np.array(nu, dtype=float)
         if c.feso.enabled:
-            comp = -np.clip(disturbance, -inner.COMPENSATION_SHARE * self._tau_max,
-                            inner.COMPENSATION_SHARE * self._tau_max)
+            share = c.tuning.compensation_share
+            comp = -np.clip(disturbance, -share * self._tau_max, share * self._tau_max)
         else:
             comp = np.zeros(model.DOF)
         tau_bar, ok = self.inner.solve(self.nu_bar, nu_ref, neighbour_nu, comp)

@@ -41,9 +41,6 @@ from uuvsim import model
 from uuvsim.scenario import ControllerConfig
 from vehicle import qp
 
-#: Share of tau_max the disturbance compensation may take, so the QP keeps some authority.
-COMPENSATION_SHARE = 0.8
-
 
 def dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
          tol: float = 1e-10, max_iter: int = 10000) -> np.ndarray:

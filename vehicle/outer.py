@@ -8,7 +8,7 @@ Problem P_{i,1} of UUV_i at a trigger step, over N steps with the Euler kinemati
          nu(s) = nu(s-1) + dnu(s),  nu(-1) = the velocity reference in force
          |nu(s)| <= nu_max, |dnu(s)| <= dnu_max                                       (eq. 19)
          ||eta_i0(N)||^2_P1 <= sigma_1 + slack,  slack >= 0
-         |theta(s)| <= THETA_LIMIT (soft)
+         |theta(s)| <= theta_limit (soft; ControllerConfig.tuning)
 
 with eta_i0(s) = eta(s) - eta_0(s) - Delta_i and eta_ij(s) = eta(s) - eta_j(s) - (Delta_i -
 Delta_j). The interval weights are w_s = 1/hbar for s < H and 1 after (eq. 18).
@@ -35,7 +35,7 @@ One problem, two solvers (``controller.solver``):
   QP solved by the dense active-set solver daqp, warm-started from the variant's last active
   set; from a start that meets every bound of eq. 19 (the shifted previous plan, rate-limited
   into the variant's hold), with a backtracking line search on an exact L1 merit function,
-  until the step is below GN_STEP_TOL. Its work is bounded: at most
+  until the step is below tuning.gn_step_tol. Its work is bounded: at most
   ``controller.outer_iterations`` per variant and ``outer_budget`` per trigger (each variant
   at least one). Far from the formation the iterations stall rather than converge (the
   Gauss-Newton model of the rotating kinematics is poor for large heading changes: the line
@@ -61,40 +61,17 @@ import casadi as ca
 import numpy as np
 
 from uuvsim import model
-from uuvsim.scenario import SOLVERS, ControllerConfig
+from uuvsim.scenario import SOLVERS, ControllerConfig, TuningConfig
 from vehicle import qp
 
-#: Pitch bound of the prediction (rad), kept away from J(eta)'s singularity at pi/2. It is soft
-#: (squared-hinge penalty THETA_PENALTY): a vehicle restarted after it drifted with no thrust
-#: may be pitched beyond it, and a hard bound would leave it with no feasible plan at all.
-THETA_LIMIT = 1.0
-THETA_PENALTY = 1e3
-#: Gauss-Newton: converged when the step (infinity norm over every variable) is below
-#: GN_STEP_TOL (its iteration limits are ControllerConfig.outer_iterations and outer_budget).
-GN_STEP_TOL = 1e-5
-#: A relaxed QP step (without the nu box) is taken if it leaves nu inside the box to this
-#: accuracy (daqp's primal tolerance), else the QP is solved with the box.
-NU_BOX_SLACK = 1e-9
-#: Smallest step length of the backtracking line search.
-GN_MIN_STEP = 1.0 / 64
-#: A converged plan must satisfy the dynamics and the bounds of eq. 19 to this accuracy.
-FEASIBILITY_TOL = 1e-6
-#: Regularisation of the condensed Hessian, and the curvature given to the slack (it has none;
-#: daqp needs a positive definite Hessian, and the slack ends on a bound or the terminal row).
-GN_REGULARISATION = 1e-9
-GN_SLACK_CURVATURE = 1e-6
-
-#: ipopt from a cold start (no multipliers yet) ... Iteration limits only: a limit in CPU
-#: seconds would make a result depend on the machine's speed.
+#: ipopt's options beside its tolerances and iteration limit (ControllerConfig.tuning), from a
+#: cold start (no multipliers yet) ... Iteration limits only: a limit in CPU seconds would make
+#: a result depend on the machine's speed.
 _IPOPT_COLD = {
     "expand": True,
     "print_time": False,
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
-    "ipopt.tol": 1e-7,
-    "ipopt.acceptable_tol": 1e-5,
-    "ipopt.acceptable_iter": 3,
-    "ipopt.max_iter": 300,
     "ipopt.nlp_scaling_method": "none",
     # the parameters' multipliers are never used; computing them can meet a NaN far from the
     # formation (a vehicle hundreds of metres off) and print a warning per solve
@@ -102,7 +79,6 @@ _IPOPT_COLD = {
 }
 #: ... and warm-started from the previous solution of the same variant.
 _IPOPT_WARM = {
-    **_IPOPT_COLD,
     "ipopt.mu_init": 1e-3,
     "ipopt.warm_start_init_point": "yes",
     "ipopt.warm_start_bound_push": 1e-6,
@@ -203,13 +179,14 @@ class _VariantQp:
     and adding the violated ones takes 1.6 solves per step in a transient, and is slower).
     """
 
-    def __init__(self, free: np.ndarray, lm: np.ndarray):
+    def __init__(self, free: np.ndarray, lm: np.ndarray, tuning: TuningConfig):
         #: The variant's free moves (indices into the N*5 moves) and L m on them.
         self.free = free
         self.lm = lm
+        self.nu_box_slack = tuning.nu_box_slack
         nf = free.size
         self.hess = np.zeros((nf + 1, nf + 1))
-        self.hess[-1, -1] = GN_SLACK_CURVATURE
+        self.hess[-1, -1] = tuning.gn_slack_curvature
         self.rows = np.zeros((nf + 1, nf + 1))
         self.rows[:-1, :-1] = lm
         #: daqp's flags of every bound and row (0 inactive, 1 active at the upper bound, 3 at
@@ -231,7 +208,7 @@ class _VariantQp:
             keep = self._relaxed
             dx, solved, lam = qp.solve(self.hess, q, self.rows[self._terminal_row],
                                        upper[keep], lower[keep], self.sense[keep])
-            if solved and np.any(np.abs(nu_now + self.lm @ dx[:-1]) > nu_max + NU_BOX_SLACK):
+            if solved and np.any(np.abs(nu_now + self.lm @ dx[:-1]) > nu_max + self.nu_box_slack):
                 keep = None
         if keep is None:
             dx, solved, lam = qp.solve(self.hess, q, self.rows, upper, lower, self.sense)
@@ -276,6 +253,7 @@ class OuterNmpc:
 
     def _build(self, offset: np.ndarray, nb_offsets: list[np.ndarray]) -> None:
         c, n, dof = self.config, self.n, model.DOF
+        t = c.tuning
         eta0 = ca.SX.sym("eta0", dof)
         nu_prev = ca.SX.sym("nu_prev", dof)
         ref = ca.SX.sym("ref", dof, n + 1)            # eta_0(s), s = 0..N
@@ -323,8 +301,8 @@ class OuterNmpc:
             defects.append(x_next - f1)
             eta, nu = x_next[:dof], x_next[dof:2 * dof]
             theta = eta[model.THETA]
-            residuals.append(np.sqrt(THETA_PENALTY) * ca.vertcat(
-                ca.fmax(0, theta - THETA_LIMIT), ca.fmax(0, -theta - THETA_LIMIT)))
+            residuals.append(np.sqrt(t.theta_penalty) * ca.vertcat(
+                ca.fmax(0, theta - t.theta_limit), ca.fmax(0, -theta - t.theta_limit)))
         slack = x_next[2 * dof]
         e_n = eta - ref[:, n] - offset
         residuals.append(sq["p1"] * e_n)
@@ -358,8 +336,13 @@ class OuterNmpc:
                                                 (eta0, nu_prev, mask, nu_first, use_first))
         else:
             nlp = {"x": z, "p": p, "f": cost, "g": g}
-            self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, _IPOPT_COLD)
-            self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, _IPOPT_WARM)
+            t = self.config.tuning
+            cold = {**_IPOPT_COLD, "ipopt.tol": t.ipopt_tol,
+                    "ipopt.acceptable_tol": t.ipopt_acceptable_tol,
+                    "ipopt.acceptable_iter": t.ipopt_acceptable_iter,
+                    "ipopt.max_iter": t.ipopt_max_iter}
+            self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, cold)
+            self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, {**cold, **_IPOPT_WARM})
 
     def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> _GaussNewton:
         """The functions of the condensed Gauss-Newton step (see :meth:`_solve_gauss_newton`).
@@ -527,7 +510,7 @@ class OuterNmpc:
         ``nu_now``: the velocity over the first step, when eta(1) is to be predicted with it
         (``controller.first_move = "applied"``) instead of with the free nu(0).
         ``iterations``: Gauss-Newton's iteration limit (default ``outer_iterations``); ipopt
-        has its own (``_IPOPT_COLD``)."""
+        has its own (``tuning.ipopt_max_iter``)."""
         p = self.parameters(interval, eta0, nu0, ref, neighbours, nu_now)
         self.last_iterations = 0
         if self._gn is not None:
@@ -555,10 +538,10 @@ class OuterNmpc:
         active set of the variant's previous QP, then backtracks on the exact L1 merit function
         cost + mu max(0, terminal-set violation). Every iterate meets the boxes (they are linear
         in u and the start meets them), so the last one is a plan the vehicle may fly: where the
-        steps have not fallen below GN_STEP_TOL when ``iterations`` are spent, it is used with
-        its slack raised to cover the terminal set (status BY_BUDGET).
+        steps have not fallen below tuning.gn_step_tol when ``iterations`` are spent, it is used
+        with its slack raised to cover the terminal set (status BY_BUDGET).
         """
-        gn, n, dof = self._gn, self.n, model.DOF
+        gn, n, dof, t = self._gn, self.n, model.DOF, self.config.tuning
         nv = n * dof
         mask = self.move_mask(interval)
         nu_prev = p[dof:2 * dof]
@@ -578,12 +561,12 @@ class OuterNmpc:
         upper = np.empty(2 * nf + 2)
         lower = np.empty(2 * nf + 2)
         step, used = np.inf, 0
-        while used < iterations and step > GN_STEP_TOL:
+        while used < iterations and step > t.gn_step_tol:
             big_g = gn.sensitivity(u, p)[0].reshape((nv, nv), order="F")[:, free]
             z = point.z
             h_u, h_eta, g_u, g_eta, g_s, a_u, a_eta, a_s, t_val = gn.data(z, p, lam)
             hess[:-1, :-1] = big_g.T @ (h_eta[:, None] * big_g)
-            hess[diagonal, diagonal] += h_u[free] + GN_REGULARISATION
+            hess[diagonal, diagonal] += h_u[free] + t.gn_regularisation
             q[:-1] = g_u[free] + big_g.T @ g_eta
             q[-1] = g_s[0]
             rows[-1, :-1] = a_u[free] + big_g.T @ a_eta
@@ -610,21 +593,21 @@ class OuterNmpc:
             while True:
                 trial = self._point(np.clip(u + alpha * du, -self._dnu_max, self._dnu_max),
                                     max(0.0, slack + alpha * ds), p)
-                if alpha <= GN_MIN_STEP or trial.merit(mu) <= here:
+                if alpha <= t.gn_min_step or trial.merit(mu) <= here:
                     break
                 alpha *= 0.5
             point, u, slack = trial, trial.u, trial.slack
             step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
         self.last_iterations = used
         status = BY_GAUSS_NEWTON
-        if step > GN_STEP_TOL:
+        if step > t.gn_step_tol:
             status = BY_BUDGET
             if point.violation > 0:
                 point = self._point(u, slack + point.violation, p)
         z, cost = point.z, point.cost
         violation = max(point.violation, float(np.max(self._lbz - z)),
                         float(np.max(z - self._ubz)))
-        if violation > FEASIBILITY_TOL or not np.isfinite(cost) or not np.isfinite(z).all():
+        if violation > t.feasibility_tol or not np.isfinite(cost) or not np.isfinite(z).all():
             self.last_status[interval] = f"gauss-newton: infeasible by {violation:.3g}"
             return _failed(interval)
         self._terminal_multiplier[interval] = lam
@@ -662,7 +645,7 @@ class OuterNmpc:
         if cached is None:
             free = np.flatnonzero(np.repeat(mask, model.DOF))
             cached = self._variant_qps[interval] = _VariantQp(
-                free, self._cumulate[np.ix_(free, free)])
+                free, self._cumulate[np.ix_(free, free)], self.config.tuning)
         return cached
 
     def _point(self, u, slack: float, p) -> _ShootingPoint:
