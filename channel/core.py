@@ -172,27 +172,3 @@ class UniformChannel(Channel):
             out.setdefault(f.receiver, []).append(f.packet)
             deliveries.append(Delivery(f.sender, f.receiver, k - f.sent_step))
         return out, deliveries, self.take_events()
-
-
-def make(scenario: Scenario) -> Channel:
-    """The channel of the scenario's link model."""
-    if scenario.channel.model == "acoustic":
-        from channel.physical import PhysicalChannel  # it builds on this module
-        return PhysicalChannel(scenario)
-    return UniformChannel(scenario)
-
-
-def summary_section(t: ChannelTotals) -> dict:
-    """The summary's ``channel`` section from the channel's totals (both runners)."""
-    return {"sent": t.sent, "delivered": t.delivered, "dropped": t.dropped, "lost": t.lost,
-            "collided": t.collided, "half_duplex": t.half_duplex, "late": t.late,
-            "stale": t.stale, "superseded": t.superseded, "transmissions": t.transmissions,
-            "mean_delay_steps": t.delay_sum / t.delivered if t.delivered else None,
-            "max_delay_steps": t.delay_max if t.delivered else None,
-            "mean_packet_bytes": t.bytes_sent / t.transmissions if t.transmissions else None,
-            "max_rebuilt_error_m": t.rebuilt_error_m, "max_rebuilt_error_rad": t.rebuilt_error_rad,
-            # the medium (acoustic model): the airtime offered by the nodes (the sum over nodes
-            # of airtime x frames per second), the share of time it was busy, the MACs' counts
-            "offered_load": t.offered_s / t.elapsed_s if t.elapsed_s else None,
-            "airtime_use": t.busy_s / t.elapsed_s if t.elapsed_s else None,
-            "rescheduled": t.rescheduled, "backoffs": t.backoffs}

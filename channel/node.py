@@ -11,7 +11,7 @@ broadcasts of step k.
 
 from __future__ import annotations
 
-from channel import core
+from channel import model
 from uuvsim import bus, codec, node, topics
 from uuvsim.scenario import LEADER_ID, Scenario
 
@@ -19,7 +19,7 @@ ROLE = "channel"
 
 
 def run(args, scenario: Scenario, log) -> int:
-    channel = core.make(scenario)
+    channel = model.make(scenario)
     needs_positions = scenario.channel.model == "acoustic"
     ids = scenario.follower_ids
     senders = (LEADER_ID, *ids)

@@ -4,7 +4,8 @@ import dataclasses
 
 import numpy as np
 
-from channel.core import UniformChannel, summary_section
+from channel.core import UniformChannel
+from supervisor.results.summary import channel_section
 from uuvsim.codec import Packet
 
 
@@ -51,7 +52,7 @@ def test_loss(smoke):
     t = ch.totals()
     assert 0.25 < t.dropped / t.sent < 0.35
     assert t.lost == t.dropped and t.collided == t.late == 0
-    section = summary_section(t)
+    section = channel_section(t)
     assert section["lost"] == t.lost and section["delivered"] == t.delivered
     assert 1 <= section["mean_delay_steps"] <= smoke.channel.t_max
     assert section["mean_packet_bytes"] == 5 + 8 * (16 + 15) * 5

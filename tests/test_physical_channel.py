@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from channel import acoustics
-from channel.core import make
+from channel.model import make
 from channel.physical import PhysicalChannel, _Frame
 from uuvsim import compact, model, scenario
 from uuvsim.codec import Packet

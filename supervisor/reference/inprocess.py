@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from channel import core as channel_core
+from channel import model as channel_model
 from ocean.plant import FleetPlant
-from supervisor.results.summary import SummaryBuilder
+from supervisor.results.summary import SummaryBuilder, channel_section
 from uuvsim import codec, topics
 from uuvsim.path import ReferencePath, leader_packet
 from uuvsim.scenario import Fault, Scenario
@@ -57,7 +57,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     them afterwards (supervisor.studies.margin)."""
     start = time.perf_counter()
     plant = FleetPlant(scenario)
-    channel = channel_core.make(scenario)
+    channel = channel_model.make(scenario)
     path = ReferencePath(scenario.leader)
     controllers = {} if controllers is None else controllers
     controllers.update({i: DrmpcController(scenario, i) for i in scenario.follower_ids})
@@ -103,7 +103,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
                 truth[i] = (*measured[i], p.tau.copy(), p.tau_equivalent.copy(), currents[i])
             on_step(StepRecord(k, eta0, truth, outputs, errors, deliveries, channel.in_flight,
                                channel.totals(), events, silent, late))
-    summary.channel = channel_core.summary_section(channel.totals())
+    summary.channel = channel_section(channel.totals())
     summary.cpu_s = {"in-process": time.process_time()}
     return summary.build(time.perf_counter() - start)
 

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from channel.core import summary_section
 from uuvsim import model
 from uuvsim.codec import OUTCOME_FIELDS, OUTCOMES, REJECT_CAUSES, ChannelTotals
 from uuvsim.files import write_json
@@ -67,7 +66,7 @@ class SummaryBuilder:
         self.silent_steps = {i: 0 for i in self.ids}
         #: Per follower: every departure and join, {"step", "t_s", "event", "cause"}.
         self.membership: dict[int, list[dict]] = {i: [] for i in self.ids}
-        self.channel = summary_section(ChannelTotals())
+        self.channel = channel_section(ChannelTotals())
         #: Messages the run's processes dropped, by cause (codec.REJECT_CAUSES).
         self.rejected: dict[str, int] = dict.fromkeys(REJECT_CAUSES, 0)
         #: Sessions seen on the run's own router that were none of its processes.
@@ -317,3 +316,19 @@ def table(summary: dict) -> str:
                  f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s "
                  f"(x{summary['realtime_factor']} real time)")
     return "\n".join(lines)
+
+
+def channel_section(t: ChannelTotals) -> dict:
+    """The summary's ``channel`` section from the channel's totals (both runners)."""
+    return {"sent": t.sent, "delivered": t.delivered, "dropped": t.dropped, "lost": t.lost,
+            "collided": t.collided, "half_duplex": t.half_duplex, "late": t.late,
+            "stale": t.stale, "superseded": t.superseded, "transmissions": t.transmissions,
+            "mean_delay_steps": t.delay_sum / t.delivered if t.delivered else None,
+            "max_delay_steps": t.delay_max if t.delivered else None,
+            "mean_packet_bytes": t.bytes_sent / t.transmissions if t.transmissions else None,
+            "max_rebuilt_error_m": t.rebuilt_error_m, "max_rebuilt_error_rad": t.rebuilt_error_rad,
+            # the medium (acoustic model): the airtime offered by the nodes (the sum over nodes
+            # of airtime x frames per second), the share of time it was busy, the MACs' counts
+            "offered_load": t.offered_s / t.elapsed_s if t.elapsed_s else None,
+            "airtime_use": t.busy_s / t.elapsed_s if t.elapsed_s else None,
+            "rescheduled": t.rescheduled, "backoffs": t.backoffs}

@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from channel import core as channel_core
 from supervisor.reference import inprocess
 from supervisor.results import summary as summary_mod
 from supervisor.results.recording import Recorder
@@ -178,7 +177,7 @@ class Collector:
             if cause == topics.EXITED and (step, i) in killed:
                 cause = topics.KILLED
             self.builder.add_membership(step, event, i, cause)
-        self.builder.channel = channel_core.summary_section(self.channel_totals)
+        self.builder.channel = summary_mod.channel_section(self.channel_totals)
         rejected = dict(self.own_rejected)
         for counts in self.rejected_by.values():
             for cause, n in zip(codec.REJECT_CAUSES, counts, strict=True):
