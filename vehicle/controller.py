@@ -37,6 +37,21 @@ from vehicle.neighbours import NeighbourTable, operating_area, shifted
 
 
 @dataclass(frozen=True)
+class TriggerProblem:
+    """The outer problem of one trigger and the plan its start came from (diagnostics:
+    supervisor.studies.margin re-solves it)."""
+
+    #: eta(t_k) (NED m, rad) and nu(t_k - 1), the velocity the first move starts from.
+    eta: np.ndarray
+    nu_prev: np.ndarray
+    #: The leader's reference eta_0(s), s = 0..N, and each neighbour's predicted eta (or None).
+    ref: np.ndarray
+    neighbours: list
+    #: The shifted previous plan nu*(s), the start (None: none yet).
+    plan: np.ndarray | None
+
+
+@dataclass(frozen=True)
 class StepOutput:
     """What the controller produced at one step."""
 
@@ -98,11 +113,16 @@ class DrmpcController:
         self._tau_max = np.asarray(c.tau_max)
         self.started = False
         self.started_at = 0     # the step of the last (re)start (reset)
-        self.last_problem = None
+        self.last_problem: TriggerProblem | None = None
         self.counters = {"broadcasts": 0, "outer_fallbacks": 0, "inner_fallbacks": 0,
                          "outer_solves": 0, "outer_budget_hits": 0}
 
     # --- life cycle --------------------------------------------------------------------------
+
+    def rejoin(self) -> None:
+        """Its next step starts it again (reset) from the true state, with no neighbour
+        information: for a vehicle that fell behind the fleet's clock and joins again."""
+        self.started = False
 
     def reset(self, step: int, eta: np.ndarray, nu: np.ndarray) -> None:
         """(Re)starts at ``step`` from the true state, with no neighbour information."""
@@ -234,7 +254,7 @@ class DrmpcController:
 
         #: The problem of this trigger and the plan its start came from, for diagnostics
         #: (supervisor.studies.margin re-solves it).
-        self.last_problem = (eta.copy(), nu_prev.copy(), ref, nb_eta, plan)
+        self.last_problem = TriggerProblem(eta.copy(), nu_prev.copy(), ref, nb_eta, plan)
         solutions = self.outer.solve_all(eta, nu_prev, ref, nb_eta, x0, accept=accepted,
                                          nu_now=nu if c.first_move == "applied" else None)
         self.counters["outer_solves"] += len(solutions)

@@ -71,7 +71,7 @@ def run(args, scenario: Scenario, log) -> int:
                 log.warning("fell behind at step %d (the ocean is at %d): joining again",
                             k, window.clock)
                 k = node.join(b, i, log, topics.FELL_BEHIND)
-                controller.started = False
+                controller.rejoin()
                 mailbox.discard_before(k)
                 continue
             if not got and not (args.realtime and mailbox.has(topics.STATE, i, k)):

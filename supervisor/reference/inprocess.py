@@ -161,7 +161,7 @@ def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuild
         return i
     elif fault.action == "cont" and i in fleet.stopped:
         fleet.stopped.discard(i)
-        controllers[i].started = False
+        controllers[i].rejoin()
         fleet.joins[i] = k + topics.JOIN_MARGIN
         summary.add_membership(k + topics.JOIN_MARGIN, "joined", i, topics.FELL_BEHIND)
     return None

@@ -38,7 +38,9 @@ SAFETY = 10.0
 
 def spreads(controller, starts: int, kick: float, rng: np.random.Generator) -> dict:
     """Re-solves the last trigger problem of ``controller``; V^1, V^Hmax and their spreads."""
-    eta, nu_prev, ref, nb_eta, plan = controller.last_problem
+    problem = controller.last_problem
+    eta, nu_prev, ref, nb_eta, plan = (problem.eta, problem.nu_prev, problem.ref,
+                                       problem.neighbours, problem.plan)
     c = controller.config
     h_max = controller.h_max
     dnu_max = np.asarray(c.dnu_max)
