@@ -19,6 +19,7 @@ credentials. Each child is handed the path of its own credentials file in the en
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -41,6 +42,20 @@ log = logging.getLogger("supervisor")
 #: How long children get to exit after SIGTERM before SIGKILL (s).
 TERM_GRACE_S = 5.0
 INFRASTRUCTURE = ("ocean", "leader", "channel")
+
+
+@dataclass(frozen=True, order=True)
+class FaultRecord:
+    """A fault the supervisor carries out at a step of the run: scheduled, or done."""
+
+    step: int
+    #: Its place among the faults scheduled (those of one step are carried out in this order).
+    order: int
+    action: str          # kill | restart | stop | cont
+    target: int
+    source: str          # "scenario" or "command"
+    #: What happened, once done ("" while scheduled).
+    result: str = ""
 
 
 @dataclass
@@ -99,10 +114,9 @@ class Fleet:
         self.retired: list[Child] = []
         self.lock = threading.RLock()
         self.progress_step = 0
-        #: Faults to carry out, sorted: (step, order, action, target, source).
-        self.scheduled: list[tuple[int, int, str, int, str]] = []
-        #: Every fault carried out: (step, action, target, source, what happened).
-        self.done: list[tuple[int, str, int, str, str]] = []
+        #: Faults to carry out, sorted by step and order; every fault carried out.
+        self.scheduled: list[FaultRecord] = []
+        self.done: list[FaultRecord] = []
         #: Called with a vehicle id before it is restarted or continued, and whether only if
         #: the ocean has dropped it (the launcher asks the ocean to hold the clock until it has
         #: joined); None: nothing to tell.
@@ -131,7 +145,7 @@ class Fleet:
             cmd.append("--join")
         if self.realtime is not None and role == "ocean":
             cmd += ["--realtime", repr(self.realtime)]
-        steps = sorted({f[0] for f in self.scheduled})
+        steps = sorted({f.step for f in self.scheduled})
         if role == "ocean" and steps and self.realtime is None:
             cmd += ["--hold-at", ",".join(map(str, steps))]
         if role == "ocean" and self.paused:
@@ -266,8 +280,8 @@ class Fleet:
                     "dt_s": self.scenario.dt_s, "paused": self.paused,
                     "processes": {c.name: {"pid": c.popen.pid, "state": c.state()}
                                   for c in self.children.values()},
-                    "faults": [{"step": s, "action": a, "target": t, "source": src,
-                                "result": text} for s, a, t, src, text in self.done]}
+                    "faults": [{"step": f.step, "action": f.action, "target": f.target,
+                                "source": f.source, "result": f.result} for f in self.done]}
 
     ACTIONS = ("kill", "restart", "stop", "cont")
 
@@ -282,26 +296,26 @@ class Fleet:
         """Adds a fault to carry out when the run reaches ``step``."""
         self._check(action, target)
         with self.lock:
-            self.scheduled.append((step, len(self.scheduled), action, target, source))
+            self.scheduled.append(FaultRecord(step, len(self.scheduled), action, target, source))
             self.scheduled.sort()
 
-    def due(self, step: int) -> list[tuple[int, int, str, int, str]]:
+    def due(self, step: int) -> list[FaultRecord]:
         """Takes the scheduled faults of steps up to ``step``, in order."""
         with self.lock:
-            out = [f for f in self.scheduled if f[0] <= step]
-            self.scheduled = [f for f in self.scheduled if f[0] > step]
+            out = [f for f in self.scheduled if f.step <= step]
+            self.scheduled = [f for f in self.scheduled if f.step > step]
         return out
 
-    def act(self, action: str, target: int, source: str, step: int) -> str:
-        """Carries out a fault now (the ocean holds the clock at ``step``)."""
+    def act(self, fault: FaultRecord) -> str:
+        """Carries out a scheduled fault now (the ocean holds the clock at its step)."""
         handlers = {"kill": self.kill, "restart": self.restart, "stop": self.stop,
                     "cont": self.cont}
         try:
-            text = handlers[action](target)
+            text = handlers[fault.action](fault.target)
         except ValueError as err:       # e.g. a vehicle another host runs
             text = f"not done: {err}"
         with self.lock:
-            self.done.append((step, action, target, source, text))
+            self.done.append(dataclasses.replace(fault, result=text))
         return text
 
     def answer(self, parameters: str) -> bytes:

@@ -337,11 +337,12 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                 progress.show(collector.next_step, collector.builder.broadcasts,
                               collector.in_flight)
                 acted = set()
-                for step, _, action, target, source in fleet.due(collector.next_step):
-                    log.warning("fault at step %d (t = %.1f s, %s): %s vehicle %d", step,
-                                step * scenario.dt_s, source, action, target)
-                    fleet.act(action, target, source, step)
-                    acted.add(step)
+                for fault in fleet.due(collector.next_step):
+                    log.warning("fault at step %d (t = %.1f s, %s): %s vehicle %d", fault.step,
+                                fault.step * scenario.dt_s, fault.source, fault.action,
+                                fault.target)
+                    fleet.act(fault)
+                    acted.add(fault.step)
                 if fleet.resume_requested and fleet.paused:
                     log.warning("resumed at step %d", topics.PAUSE_STEP)
                     acted.add(topics.PAUSE_STEP)
@@ -380,10 +381,10 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             for cause, n in b.rejected_by.items():
                 collector.own_rejected[cause] += n
             collector.builder.foreign_sessions = len(sessions.reported)
-            for step, action, target, source, _ in fleet.done:
-                collector.builder.add_fault(step, action, target, source)
-            collector.finish({(step, target) for step, action, target, _, _ in fleet.done
-                              if action in ("kill", "restart")})
+            for f in fleet.done:
+                collector.builder.add_fault(f.step, f.action, f.target, f.source)
+            collector.finish({(f.step, f.target) for f in fleet.done
+                              if f.action in ("kill", "restart")})
             result = collector.builder.build(time.perf_counter() - start)
             collector.series.write(out_dir / "series.parquet")
     finally:
