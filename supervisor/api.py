@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from supervisor.run import launcher
 from supervisor.run.launcher import RunFolderError
+from supervisor.run.options import RunOptions
 from supervisor.studies import report as report_mod
 from supervisor.studies import sweep as sweep_mod
 from supervisor.studies.sweep import SweepError
@@ -66,9 +67,9 @@ def run(scenario: str | Path = "smoke", *, seed: int | None = None,
     processes on loopback (``deadline``: their lockstep waits, s); ``record`` writes run.rrd."""
     sc = scenario_mod.with_overrides(scenario_mod.load(str(scenario), dict(set or {})), seed,
                                      duration, solver)
-    options = {} if deadline is None else {"deadline_s": deadline}
+    options = RunOptions(record=record, **({} if deadline is None else {"deadline_s": deadline}))
     folder, summary, status = launcher.start(sc, None if out is None else Path(out),
-                                             in_process=in_process, record=record, **options)
+                                             in_process=in_process, options=options)
     return Run(folder, sc, summary, status)
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from supervisor.results import summary
 from supervisor.run import fleet, launcher, router
+from supervisor.run.options import RunOptions
 from uuvsim import access, bus, node, scenario, topics
 
 
@@ -192,11 +193,15 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        out_dir, result, status = launcher.start(
-            sc, args.out, in_process=args.in_process, record=not args.no_record, stop=stop,
-            run_id=args.run, connect=args.connect, deadline_s=args.deadline,
-            realtime=args.speed if args.realtime else None, credentials=args.credentials,
-            tls=args.tls, only=start, paused=args.paused)
+        options = RunOptions(connect=args.connect, deadline_s=args.deadline,
+                             record=not args.no_record,
+                             realtime=args.speed if args.realtime else None,
+                             credentials=args.credentials,
+                             tls=None if args.tls is None else tuple(args.tls),
+                             only=None if start is None else frozenset(start),
+                             paused=args.paused)
+        out_dir, result, status = launcher.start(sc, args.out, in_process=args.in_process,
+                                                 options=options, stop=stop, run_id=args.run)
     except launcher.RunFolderError as err:
         p.exit(2, f"{p.prog}: error: --out {err}\n")
     print(summary.table(result))

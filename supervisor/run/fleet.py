@@ -34,6 +34,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from supervisor.run.options import RunOptions
 from uuvsim import access, topics
 from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
@@ -84,9 +85,9 @@ class Fleet:
     threads while the main loop polls)."""
 
     def __init__(self, scenario: Scenario, scenario_path: Path, endpoint: str, run_id: str,
-                 out_dir: Path, deadline_s: float, realtime: float | None = None,
-                 credentials: Path | None = None, tls: tuple[Path, Path, Path] | None = None,
-                 paused: bool = False):
+                 out_dir: Path, options: RunOptions):
+        deadline_s, realtime = options.deadline_s, options.realtime
+        credentials, tls, paused = options.credentials, options.tls, options.paused
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.endpoint = endpoint

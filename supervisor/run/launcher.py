@@ -11,6 +11,7 @@ when the supervisor is interrupted; their logs are ``<role>.log`` in the run fol
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -26,6 +27,7 @@ from supervisor.results import summary as summary_mod
 from supervisor.results.recording import Recorder
 from supervisor.results.series import SeriesWriter
 from supervisor.run.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
+from supervisor.run.options import RunOptions
 from uuvsim import access, bus, codec, node, topics
 from uuvsim import scenario as scenario_mod
 from uuvsim.path import ReferencePath
@@ -254,20 +256,18 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
 
 
 def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id: str,
-                  stop: threading.Event, connect: str | None, deadline_s: float,
-                  record: bool = True, realtime: float | None = None,
-                  credentials: Path | None = None,
-                  tls: tuple[Path, Path, Path] | None = None,
-                  only: set[str] | None = None, paused: bool = False) -> tuple[dict, int]:
+                  stop: threading.Event, options: RunOptions) -> tuple[dict, int]:
     """Runs the fleet as processes; returns (summary, exit status).
 
     The run ends when the ocean finishes, on Ctrl-C/SIGTERM (status 130), or when the ocean or
     the channel dies (status 1). A vehicle that dies unexpectedly is logged and the run goes on
-    without it (status 1 at the end); the leader likewise. ``only``: the names of the
+    without it (status 1 at the end); the leader likewise. ``options.only``: the names of the
     processes to start (None: all); the others are someone else's (other hosts), and the run
-    ends when the ocean's last plant message has come. ``paused``: the ocean holds the clock at
-    topics.PAUSE_STEP until ``supervisor resume``.
+    ends when the ocean's last plant message has come. ``options.paused``: the ocean holds the
+    clock at topics.PAUSE_STEP until ``supervisor resume``.
     """
+    connect, deadline_s, record = options.connect, options.deadline_s, options.record
+    realtime, credentials, only = options.realtime, options.credentials, options.only
     start = time.perf_counter()
     for path in remove_stale_secrets():
         log.warning("removed %s, left by a supervisor that was killed", path)
@@ -289,8 +289,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     progress = Progress(scenario)
     if realtime is not None:
         deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
-    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir, deadline_s, realtime,
-                  credentials, tls, paused)
+    fleet = Fleet(scenario, scenario_path, endpoint, run_id, out_dir,
+                  dataclasses.replace(options, deadline_s=deadline_s, credentials=credentials))
     login = None if credentials is None else credentials / "supervisor.json"
     for f in scenario.faults:
         if f.action != "outage":   # outages are the channel's (channel.core)
@@ -299,7 +299,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     reported: set[int] = set()
     try:
         with bus.Bus(endpoint, run_id, "supervisor", 0, login,
-                     bus.Tls(*tls) if tls else None) as b:
+                     bus.Tls(*options.tls) if options.tls else None) as b:
             b.subscribe(topics.PLANT, collector.on_plant)
             b.subscribe(topics.TELEMETRY, collector.on_telemetry)
             b.subscribe(topics.CHANNEL, collector.on_channel)
@@ -326,7 +326,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                                     None if cli_login is None else cli_login[1])
             log.info("run %s on %s: %d processes, logs in %s", run_id, endpoint,
                      len(fleet.children), out_dir)
-            if paused:
+            if options.paused:
                 log.warning("paused at step %d: schedule faults, then 'python -m supervisor "
                             "resume --run %s'", topics.PAUSE_STEP, run_id)
             while not stop.is_set():
@@ -464,17 +464,16 @@ class RunFolderError(ValueError):
 
 
 def start(scenario: Scenario, out_dir: Path | None = None, *, in_process: bool = False,
-          record: bool = True, stop: threading.Event | None = None, run_id: str | None = None,
-          connect: str | None = None, deadline_s: float = node.DEFAULT_DEADLINE_S,
-          realtime: float | None = None, credentials: Path | None = None,
-          tls: tuple[Path, Path, Path] | None = None, only: set[str] | None = None,
-          paused: bool = False) -> tuple[Path, dict, int]:
+          options: RunOptions | None = None, stop: threading.Event | None = None,
+          run_id: str | None = None) -> tuple[Path, dict, int]:
     """What ``supervisor up`` does with a resolved scenario, for the command line and
     supervisor.api alike: a new run folder (``out_dir``, by default runs/<time>-<name>; one
     that holds anything is refused with RunFolderError, nothing overwritten), the scenario it
     ran (``scenario.json``, which the processes load), the run in-process or through the
-    processes (run_in_process / run_processes: the options are theirs), and ``summary.json``.
+    processes (run_in_process, which takes only ``options.record``, or run_processes), and
+    ``summary.json``.
     Returns (the folder, the summary, the exit status)."""
+    options = options or RunOptions()
     out_dir = out_dir or default_out_dir(scenario)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise RunFolderError(f"{out_dir}: folder exists and is not empty (choose another; "
@@ -484,12 +483,10 @@ def start(scenario: Scenario, out_dir: Path | None = None, *, in_process: bool =
     run_id = run_id or run_id_for(out_dir)
     stop = stop or threading.Event()
     if in_process:
-        result = run_in_process(scenario, out_dir, run_id, stop, record)
+        result = run_in_process(scenario, out_dir, run_id, stop, options.record)
         status = 130 if stop.is_set() else 0
     else:
-        result, status = run_processes(scenario, path, out_dir, run_id, stop, connect,
-                                       deadline_s, record, realtime, credentials, tls, only,
-                                       paused)
+        result, status = run_processes(scenario, path, out_dir, run_id, stop, options)
     summary_mod.write(result, out_dir)
     return out_dir, result, status
 
