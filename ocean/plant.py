@@ -78,6 +78,7 @@ class FleetPlant:
         self.tau_max = np.asarray(scenario.controller.tau_max, dtype=float)
         self.nu_limit = DISTURBANCE_NU_LIMIT * np.asarray(scenario.controller.nu_max,
                                                           dtype=float)
+        self._nu_limit = self.nu_limit.tolist()
         self.current = current_field(scenario)
         cfg = scenario.plant
         self.plants: dict[int, Plant] = {}
@@ -98,13 +99,16 @@ class FleetPlant:
             return (0.0, 0.0, 0.0)
         return self.current.velocity(self.plants[i].state[model.POSITION], t)
 
-    def disturbance(self, p: Plant, t: float, state: np.ndarray) -> np.ndarray:
-        """The external body force on plant ``p`` at time t (s) (N, N m). Eq. 42 is evaluated
-        at the body velocity saturated at DISTURBANCE_NU_LIMIT times nu_max."""
+    def disturbance(self, p: Plant, t: float, state) -> list[float]:
+        """The external body force on plant ``p`` at time t (s) (N, N m; five floats), for a
+        state of floats or an array. Eq. 42 is evaluated at the body velocity saturated at
+        DISTURBANCE_NU_LIMIT times nu_max (on floats: the RK4 stages call it 16 times a step,
+        and numpy's clip on a 5-vector costs more than the formula)."""
         if self.scenario.plant.disturbance == "eq42":
-            nu = np.clip(state[model.DOF:], -self.nu_limit, self.nu_limit)
+            nu = [min(max(float(x), -lim), lim)
+                  for x, lim in zip(state[model.DOF:], self._nu_limit, strict=True)]
             return model.disturbance_eq42(t, nu, p.params)
-        return np.zeros(model.DOF)
+        return [0.0] * model.DOF
 
     def step(self, k: int, commands: dict[int, np.ndarray | None]) -> None:
         """Integrates every plant over [kT, (k+1)T] under its command (None: silent)."""
@@ -133,7 +137,7 @@ class FleetPlant:
             true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
         else:
             true_acc = np.array(model.derivative(p.state.tolist(), tau.tolist(), p.params,
-                                                 force0.tolist(), current)[model.DOF:])
+                                                 force0, current)[model.DOF:])
         nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
         p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
         p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,

@@ -132,15 +132,16 @@ def coriolis_damping(nu, params: VehicleParams, xp: ModuleType = math) -> list:
     """
     m11, m22, m33, m55, m66 = params.mass
     u, v, w, q, r = nu[U], nu[V], nu[W], nu[Q], nu[R]
-    coriolis = [
-        m33 * w * q - m22 * v * r,
-        m11 * u * r,
-        -m11 * u * q,
-        -m33 * w * u + m11 * u * w,
-        m22 * v * u - m11 * u * v,
+    (l1, l2, l3, l4, l5), (d1, d2, d3, d4, d5) = params.linear_damping, params.quadratic_damping
+    fabs = xp.fabs
+    # C(nu) nu + D(nu) nu, row by row (written out: the plant's RK4 calls this 16 times a step)
+    return [
+        (m33 * w * q - m22 * v * r) + (l1 + d1 * fabs(u)) * u,
+        (m11 * u * r) + (l2 + d2 * fabs(v)) * v,
+        (-m11 * u * q) + (l3 + d3 * fabs(w)) * w,
+        (-m33 * w * u + m11 * u * w) + (l4 + d4 * fabs(q)) * q,
+        (m22 * v * u - m11 * u * v) + (l5 + d5 * fabs(r)) * r,
     ]
-    lin, quad = params.linear_damping, params.quadratic_damping
-    return [coriolis[k] + (lin[k] + quad[k] * xp.fabs(nu[k])) * nu[k] for k in range(DOF)]
 
 
 def kinetics(nu, tau, params: VehicleParams, tau_d=None, xp: ModuleType = math) -> list:
@@ -254,7 +255,9 @@ def derivative(state, tau, params: VehicleParams, tau_d=None, current=None, t: f
 
 
 def _floats(v) -> list | None:
-    return None if v is None else np.asarray(v, dtype=float).tolist()
+    if v is None or isinstance(v, list):   # a list is taken as floats (the plant's forces)
+        return v
+    return np.asarray(v, dtype=float).tolist()
 
 
 def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: float,
@@ -335,8 +338,8 @@ def kinetic_energy(nu: np.ndarray, params: VehicleParams) -> float:
     return 0.5 * float(np.dot(np.asarray(params.mass) * nu, nu))
 
 
-def disturbance_eq42(t: float, nu, params: VehicleParams) -> np.ndarray:
-    """The bounded disturbance of paper eq. 42 as a body-frame force (N).
+def disturbance_eq42(t: float, nu, params: VehicleParams) -> list[float]:
+    """The bounded disturbance of paper eq. 42 as a body-frame force (N, N m: five floats).
 
     The paper gives d_i(t) without units. We read it as an acceleration (m/s^2) acting on surge,
     sway and heave, and apply the force M_true d_i. Read as a force in newtons it would be about
@@ -351,4 +354,4 @@ def disturbance_eq42(t: float, nu, params: VehicleParams) -> np.ndarray:
         0.15 * w**3 + 0.1 * math.sin(0.05 * t + math.pi / 4.0),
     )
     m = params.mass
-    return np.array([m[0] * accel[0], m[1] * accel[1], m[2] * accel[2], 0.0, 0.0])
+    return [m[0] * accel[0], m[1] * accel[1], m[2] * accel[2], 0.0, 0.0]
