@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from ocean.plant import FleetPlant
-from uuvsim import bus, codec, node, topics
+from uuvsim import bus, codec, membership, node, topics
 from uuvsim.scenario import Scenario
 
 ROLE = "ocean"
@@ -117,7 +117,7 @@ def run(args, scenario: Scenario, log) -> int:
                 raise ValueError(f"no vehicle {i} in this run")
             fields = topics.query_fields(parameters)
             cause = fields.get("cause", topics.RESTARTED).replace("-", " ")
-            step = current["step"] + topics.JOIN_MARGIN
+            step = membership.join_step(current["step"])
             with mailbox.cond:
                 holds.discard(i)
             members.join(i, step)

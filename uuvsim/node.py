@@ -17,7 +17,7 @@ import threading
 import time
 from pathlib import Path
 
-from uuvsim import access, bus, codec, scenario, topics
+from uuvsim import access, bus, codec, membership, scenario, topics
 
 #: Default wall-clock deadline of one wait (s): a producer silent for longer is skipped.
 DEFAULT_DEADLINE_S = 5.0
@@ -239,38 +239,42 @@ class Membership:
 
     def __init__(self, live: Liveness, ids, start_step: int, on_left=None):
         self.live = live
-        self.join_step: dict[int, int] = {i: start_step for i in ids}
-        self.left: set[int] = set()
+        #: The rules (uuvsim.membership), under the mailbox's lock: Zenoh's threads call in.
+        self.members = membership.Members(ids, start_step)
         self.on_left = on_left
         live.on_death = self._on_death
 
+    @property
+    def left(self) -> set[int]:
+        return self.members.left
+
     def _on_death(self, role: str, ident: int) -> None:
-        if role == "vehicle" and ident in self.join_step and ident not in self.left:
-            self.left.add(ident)
-            if self.on_left is not None:
-                self.on_left(ident, topics.EXITED)
+        if role != "vehicle":
+            return
+        with self.live.mailbox.cond:
+            gone = self.members.leave(ident)
+        if gone and self.on_left is not None:
+            self.on_left(ident, topics.EXITED)
 
     def drop(self, i: int) -> None:
         """Vehicle i missed a deadline: it is no member until it joins again."""
         with self.live.mailbox.cond:
-            if i in self.left:
-                return
-            self.left.add(i)
-        if self.on_left is not None:
+            gone = self.members.leave(i)
+        if gone and self.on_left is not None:
             self.on_left(i, topics.HUNG)
 
     def join(self, i: int, step: int) -> None:
+        """Vehicle i takes part again from ``step`` (uuvsim.membership.join_step)."""
         with self.live.mailbox.cond:
-            self.join_step[i] = step
-            self.left.discard(i)
+            self.members.join(i, step)
             self.live.mailbox.cond.notify_all()
 
     def expected(self, i: int, k: int) -> bool:
         """Whether vehicle i's message of step k is to be waited for."""
-        start = self.join_step.get(i)
+        start = self.members.join_step.get(i)
         if start is None or k < start:
             return False
-        if i in self.left:
+        if i in self.members.left:
             return self.live.recently_died("vehicle", i)
         return self.live.expected("vehicle", i)
 

@@ -5,9 +5,10 @@ It steps exactly as the lockstep co-simulation does. At step k: the ocean measur
 the channel delivers the packets due at k and learns where everyone is; the leader broadcasts
 its reference (every ``leader.broadcast_every`` steps); every running vehicle runs its
 controller on (state, inbox) and hands its command to the ocean and its packet to the channel;
-the ocean integrates to k + 1. Scheduled faults act at their exact step, with
-the processes' semantics: a (re)started or continued vehicle takes part from JOIN_MARGIN steps
-later, a stopped one is a hang past the deadline (one deadline miss, then no member).
+the ocean integrates to k + 1. Scheduled faults act at their exact step, by the membership
+rules the processes follow (uuvsim.membership): a (re)started or continued vehicle takes part
+from its join step, a stopped one is a hang past the deadline (one deadline miss, then no
+member).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ import numpy as np
 from channel import model as channel_model
 from ocean.plant import FleetPlant
 from supervisor.results.summary import SummaryBuilder, channel_section
-from uuvsim import codec, topics
+from uuvsim import codec, membership, topics
+from uuvsim.membership import Members
 from uuvsim.path import ReferencePath, leader_packet
 from uuvsim.scenario import Fault, Scenario
 from vehicle.controller import DrmpcController, StepOutput
@@ -61,7 +63,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     path = ReferencePath(scenario.leader)
     controllers = {} if controllers is None else controllers
     controllers.update({i: DrmpcController(scenario, i) for i in scenario.follower_ids})
-    fleet = _Fleet(set(scenario.follower_ids))
+    fleet = _Fleet(Members(scenario.follower_ids))
     faults = _faults_by_step(scenario)
     summary = SummaryBuilder(scenario, "in-process")
     c = scenario.controller
@@ -70,8 +72,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             break
         late = tuple(i for fault in faults.get(k, ())
                      if (i := _apply(fault, controllers, fleet, summary, scenario)) is not None)
-        fleet.join_due(k)
-        running = fleet.running
+        running = fleet.members.at(k)
         inbox, deliveries, events = channel.deliver(k)
         eta0, _ = path.sample(k * scenario.dt_s)
         measured = {i: plant.measurement(i) for i in scenario.follower_ids}
@@ -118,43 +119,37 @@ def _faults_by_step(scenario: Scenario) -> dict[int, list[Fault]]:
 
 @dataclass
 class _Fleet:
-    """Who takes part: the running vehicles, those stopped (hung), and when the others join."""
+    """Who takes part (the membership rules, uuvsim.membership) and whose controller is frozen
+    (stopped: hung)."""
 
-    running: set[int]
+    members: Members
     stopped: set[int] = field(default_factory=set)
-    #: Vehicle -> the step it takes part from.
-    joins: dict[int, int] = field(default_factory=dict)
-
-    def join_due(self, k: int) -> None:
-        for i in [i for i, step in self.joins.items() if step <= k]:
-            del self.joins[i]
-            self.running.add(i)
 
 
 def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuilder,
            scenario: Scenario) -> int | None:
-    """A vehicle fault at its exact step, as the processes carry it out.
+    """A vehicle fault at its exact step, as the processes carry it out (uuvsim.membership).
 
     kill: the vehicle is gone (its plant drifts under the silent-thrust policy); restart: a
-    fresh controller joins JOIN_MARGIN steps later from the true state; stop: a hang past the
-    deadline (silent, controller frozen); cont: it falls behind and joins again JOIN_MARGIN
-    steps later, from the true state. Returns the vehicle the fault made late (a stop), or None.
+    fresh controller joins at join_step from the true state; stop: a hang past the deadline
+    (silent, controller frozen); cont: it falls behind and joins again at join_step, from the
+    true state. Returns the vehicle the fault made late (a stop), or None.
     """
     i, k = fault.target, fault.step(scenario.dt_s)
+    members = fleet.members
     summary.add_fault(k, fault.action, i, "scenario")
-    member = i in fleet.running or i in fleet.joins
     if fault.action in ("kill", "restart"):
-        if member:
+        if members.leave(i):
             summary.add_membership(k, "left", i, topics.KILLED)
-        fleet.running.discard(i)
         fleet.stopped.discard(i)
-        fleet.joins.pop(i, None)
         if fault.action == "restart":
             controllers[i] = DrmpcController(scenario, i)
-            fleet.joins[i] = k + topics.JOIN_MARGIN
-            summary.add_membership(k + topics.JOIN_MARGIN, "joined", i, topics.RESTARTED)
-    elif fault.action == "stop" and i in fleet.running:
-        fleet.running.discard(i)
+            members.join(i, membership.join_step(k))
+            summary.add_membership(membership.join_step(k), "joined", i, topics.RESTARTED)
+    # a stop hangs a vehicle that took part in the step before (the faults of a step land
+    # before its joins, as the ocean holds the clock for them before it opens the step)
+    elif fault.action == "stop" and members.member(i, max(k - 1, 0)):
+        members.leave(i)
         fleet.stopped.add(i)
         summary.deadline_misses[i] += 1
         summary.add_membership(k, "left", i, topics.HUNG)
@@ -162,6 +157,6 @@ def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuild
     elif fault.action == "cont" and i in fleet.stopped:
         fleet.stopped.discard(i)
         controllers[i].rejoin()
-        fleet.joins[i] = k + topics.JOIN_MARGIN
-        summary.add_membership(k + topics.JOIN_MARGIN, "joined", i, topics.FELL_BEHIND)
+        members.join(i, membership.join_step(k))
+        summary.add_membership(membership.join_step(k), "joined", i, topics.FELL_BEHIND)
     return None
