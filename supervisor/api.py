@@ -3,7 +3,7 @@
 
     from supervisor import api
     r = api.run("sim2", seed=1, set={"controller.hbar": 3}, duration=60)
-    r.summary["followers"]["1"]["max_error_after_30s_m"]
+    r.summary.followers[1].max_error_after_30s_m
     r.series.to_pandas()          # where pandas is installed
     r.report()                    # the paper's figures (the ``report`` extra)
     table = api.sweep("smoke", set={"controller.hbar": [1.5, 3]}, seeds=[0, 1], out="runs/s")
@@ -23,6 +23,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from supervisor.results.summary import Summary
 from supervisor.run import launcher
 from supervisor.run.launcher import RunFolderError
 from supervisor.run.options import RunOptions
@@ -41,8 +42,9 @@ class Run:
 
     folder: Path
     scenario: Scenario
-    #: summary.json (docs/architecture.md section 1 lists its fields).
-    summary: dict
+    #: summary.json, typed (supervisor.results.summary.Summary; ``.to_dict()`` gives the
+    #: file's contents; docs/architecture.md section 1 lists its fields).
+    summary: Summary
     #: 0: it ran to its end; 1: a process died; 130: interrupted.
     status: int
 
@@ -70,7 +72,7 @@ def run(scenario: str | Path = "smoke", *, seed: int | None = None,
     options = RunOptions(record=record, **({} if deadline is None else {"deadline_s": deadline}))
     folder, summary, status = launcher.start(sc, None if out is None else Path(out),
                                              in_process=in_process, options=options)
-    return Run(folder, sc, summary, status)
+    return Run(folder, sc, Summary.from_dict(summary), status)
 
 
 def sweep(scenario: str | Path = "smoke", *, set: dict[str, list] | None = None,  # noqa: A002

@@ -28,14 +28,15 @@ def test_the_readme_example_runs(tmp_path, monkeypatch, capsys):
     r, t = namespace["r"], namespace["t"]
     # one row per step for the leader (follower 0) and each of the three followers
     assert r.status == 0 and r.series.num_rows == namespace["steps"] == 4 * 100
-    assert json.loads((r.folder / "summary.json").read_text()) == r.summary
+    assert json.loads((r.folder / "summary.json").read_text()) == r.summary.to_dict()
     assert t.num_rows == 4 and sorted(t["seed"].to_pylist()) == [0, 0, 1, 1]
     assert str(r.folder) in capsys.readouterr().out
 
 
 def test_a_run_is_the_command_lines_run(tmp_path):
     r = api.run("smoke", duration=4, out=tmp_path / "a")
-    assert r.summary["steps"] == 20 and r.summary["mode"] == "in-process"
+    assert r.summary.steps == 20 and r.summary.mode == "in-process"
+    assert sorted(r.summary.followers) == [1, 2, 3]
     assert r.scenario.seed == 0 and (tmp_path / "a" / "scenario.json").is_file()
     # bad input: the command line's errors and messages, nothing overwritten
     with pytest.raises(api.RunFolderError, match="not empty"):
@@ -44,3 +45,15 @@ def test_a_run_is_the_command_lines_run(tmp_path):
         api.run("smoke", set={"controller.hbar": "x"})
     with pytest.raises(api.SweepError, match="use --seeds"):
         api.sweep("smoke", set={"seed": [1, 2]}, out=tmp_path / "s")
+
+
+def test_a_summary_reads_back_as_it_was_written(tmp_path):
+    from supervisor.results import summary as summary_mod
+
+    r = api.run("smoke-faults", duration=30, out=tmp_path / "f")
+    assert summary_mod.read(r.folder) == r.summary
+    assert r.summary.followers[2].restarts == 1 and r.summary.followers[2].membership
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "summary.json").write_text('{"followers": 3}')
+    with pytest.raises(summary_mod.SummaryError, match="not a run summary"):
+        summary_mod.read(tmp_path / "bad")

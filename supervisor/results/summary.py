@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -249,8 +251,93 @@ def _stats(values: list[float]) -> dict | None:
             "max": round(float(np.max(values)), 4), "n": len(values)}
 
 
-def write(summary: dict, out_dir: Path) -> Path:
-    return write_json(Path(out_dir) / "summary.json", summary)
+def write(summary: dict | Summary, out_dir: Path) -> Path:
+    """Writes summary.json into ``out_dir`` (a built summary or a typed one)."""
+    data = summary.to_dict() if isinstance(summary, Summary) else summary
+    return write_json(Path(out_dir) / "summary.json", data)
+
+class SummaryError(ValueError):
+    """A file that is not a run's summary.json."""
+
+
+@dataclass(frozen=True)
+class FollowerSummary:
+    """One follower's figures (summary.json's ``followers`` section; docs/architecture.md
+    section 1). The counters after ``final_error_m`` came with later versions: an older
+    summary reads with them 0."""
+
+    broadcasts: int
+    max_error_after_30s_m: float | None
+    rms_error_after_30s_m: float | None
+    max_eta_error_after_30s: float | None
+    rms_eta_error_after_30s: float | None
+    settle_time_s: float
+    final_error_m: float | None
+    solver_fallbacks: int = 0
+    outer_budget_hits: int = 0
+    clamped_commands: int = 0
+    rejected_packets: int = 0
+    lost_link_steps: int = 0
+    restarts: int = 0
+    deadline_misses: int = 0
+    silent_steps: int = 0
+    membership: tuple = ()
+
+
+@dataclass(frozen=True)
+class Summary:
+    """A run's summary.json, typed: what SummaryBuilder.build gives and :func:`read` reads
+    back (the run's sections as the file has them; ``followers`` by id)."""
+
+    schema: int
+    scenario: str
+    seed: int
+    mode: str
+    steps: int
+    dt_s: float
+    wall_time_s: float
+    realtime_factor: float | None
+    followers: dict[int, FollowerSummary]
+    channel: dict
+    rejected_messages: dict
+    foreign_sessions: int
+    faults: tuple
+    ocean: dict
+    solve_ms: dict
+    cpu_s: dict
+    trajectory_sha256: str
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Summary:
+        """The typed summary of a summary.json's contents (SummaryError if it is none)."""
+        try:
+            followers = {int(i): FollowerSummary(**{**f, "membership": tuple(
+                f.get("membership", ()))}) for i, f in data["followers"].items()}
+            fields = {f.name for f in dataclasses.fields(cls)} - {"followers", "faults"}
+            return cls(followers=followers, faults=tuple(data.get("faults", ())),
+                       **{name: data[name] for name in fields})
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise SummaryError(f"not a run summary: {err!r}") from None
+
+    def to_dict(self) -> dict:
+        """summary.json's contents (followers by id as text, as JSON keys are)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["followers"] = {str(i): {**dataclasses.asdict(f), "membership": list(f.membership)}
+                            for i, f in self.followers.items()}
+        out["faults"] = list(self.faults)
+        return out
+
+
+def read(folder: Path) -> Summary:
+    """The summary.json of a run folder, typed (SummaryError if it is none, OSError if it
+    cannot be read)."""
+    path = Path(folder) / "summary.json"
+    try:
+        data = json.loads(path.read_text("utf-8"))
+    except ValueError as err:
+        raise SummaryError(f"{path}: not JSON ({err})") from None
+    return Summary.from_dict(data)
+
 
 
 def cell(value, spec: str) -> str:

@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from supervisor.results import summary as summary_mod
 from uuvsim import node
 
 #: The runs: name -> extra ``supervisor up`` arguments.
@@ -42,7 +43,7 @@ def run_mode(mode: str, scenario: str, out: Path, duration_s: float | None) -> d
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited with {done.returncode}:\n"
                            f"{done.stderr[-2000:]}")
-    summary = json.loads((folder / "summary.json").read_text())
+    summary = summary_mod.read(folder).to_dict()
     return {"mode": mode, "wall_s": wall, "summary": summary}
 
 

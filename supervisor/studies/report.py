@@ -19,7 +19,6 @@ Needs matplotlib (the ``report`` extra). A thin shell: it plots what the run wro
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +85,7 @@ class Run:
             raise ReportError(f"{self.folder}: no scenario.json (a run of an older version): "
                               f"name its scenario with --scenario")
         try:
-            self.summary = json.loads((self.folder / "summary.json").read_text("utf-8"))
+            self.summary = summary_mod.read(self.folder).to_dict()
             self.scenario: Scenario = scenario.load(str(scenario_path))
             table = pq.read_table(self.folder / "series.parquet")
         except (ValueError, OSError, scenario.ScenarioError) as err:

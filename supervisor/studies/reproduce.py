@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from supervisor.reference import inprocess
+from supervisor.results import summary as summary_mod
 from supervisor.results.summary import SETTLE_S
 from uuvsim import node
 from uuvsim import scenario as scenario_mod
@@ -110,7 +111,7 @@ def speed(out: Path, duration_s: float | None) -> dict:
         start = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         times[mode] = {"wall_s": time.perf_counter() - start,
-                       "summary": json.loads((folder / "summary.json").read_text())}
+                       "summary": summary_mod.read(folder).to_dict()}
     times["ratio"] = times["processes"]["wall_s"] / times["in-process"]["wall_s"]
     return times
 
