@@ -23,6 +23,7 @@ import numpy as np
 from uuvsim.codec import Packet
 from uuvsim.model import DOF, PSI, THETA, R, U
 from uuvsim.scenario import LEADER_ID, LeaderConfig, Segment
+from uuvsim.segment import segment_position, segment_velocity
 
 
 class ReferencePath:
@@ -35,7 +36,7 @@ class ReferencePath:
         # The yaw at each segment's start, unwrapped to continue the previous segment's yaw.
         self._psi_start: list[float] = []
         for n, seg in enumerate(self.segments):
-            raw = _heading(seg.velocity_at(self._starts[n]))
+            raw = _heading(segment_velocity(seg, self._starts[n]))
             if n == 0:
                 self._psi_start.append(raw)
             else:
@@ -52,10 +53,10 @@ class ReferencePath:
         """(eta_0, nu_0) at time ``t`` (s): NED pose (m, rad) and body velocity (m/s, rad/s)."""
         n = self._index(t)
         seg = self.segments[n]
-        vel = seg.velocity_at(t)
+        vel = segment_velocity(seg, t)
         horizontal = math.hypot(vel[0], vel[1])
         eta = np.zeros(DOF)
-        eta[:3] = seg.position(t, self._starts[n])
+        eta[:3] = segment_position(seg, t, self._starts[n])
         eta[THETA] = math.atan2(-vel[2], horizontal)
         eta[PSI] = self._psi_at(n, t)
         nu = np.zeros(DOF)

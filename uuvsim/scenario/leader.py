@@ -13,6 +13,7 @@ from uuvsim.scenario.base import (
     Vec3,
     positive_int,
 )
+from uuvsim.segment import segment_position
 
 
 @dataclass(frozen=True)
@@ -21,7 +22,8 @@ class Segment:
 
     ``helix``: x = cx + radius sin(omega t + phase), y = cy + radius cos(omega t + phase),
     z = z0 + z_rate t (paper eqs. 41, 43, 45). ``line``: p = start + velocity (t - t_start)
-    (eqs. 44, 46), with t_start the end of the previous segment (0 for the first).
+    (eqs. 44, 46), with t_start the end of the previous segment (0 for the first). The formulas
+    are uuvsim.segment's: the schema holds the data and its checks.
     """
 
     kind: Literal["helix", "line"]
@@ -34,23 +36,6 @@ class Segment:
     z_rate: float = 0.0
     start: Vec3 = (0.0, 0.0, 0.0)
     velocity: Vec3 = (0.0, 0.0, 0.0)
-
-    def position(self, t: float, t_start: float) -> tuple[float, float, float]:
-        """NED position (m) at absolute time ``t`` (s); ``t_start`` is where the segment begins."""
-        if self.kind == "helix":
-            a = self.omega * t + self.phase
-            return (self.center[0] + self.radius * math.sin(a),
-                    self.center[1] + self.radius * math.cos(a), self.z0 + self.z_rate * t)
-        dt = t - t_start
-        return tuple(p + v * dt for p, v in zip(self.start, self.velocity, strict=True))
-
-    def velocity_at(self, t: float) -> tuple[float, float, float]:
-        """NED velocity (m/s) at absolute time ``t`` (s)."""
-        if self.kind == "helix":
-            a = self.omega * t + self.phase
-            rw = self.radius * self.omega
-            return (rw * math.cos(a), -rw * math.sin(a), self.z_rate)
-        return self.velocity
 
     def check(self, where: str) -> None:
         if self.kind == "helix" and (self.radius <= 0 or self.omega == 0):
@@ -80,8 +65,8 @@ def check_leader(leader: LeaderConfig) -> None:
             raise ScenarioError(f"leader.segments[{n}].until_s: must be after {previous}")
         if n > 0:
             before = leader.segments[n - 1]
-            end = before.position(previous, start_time(leader.segments, n - 1))
-            gap = math.dist(end, seg.position(previous, previous))
+            end = segment_position(before, previous, start_time(leader.segments, n - 1))
+            gap = math.dist(end, segment_position(seg, previous, previous))
             if gap > JOINT_TOLERANCE_M:
                 raise ScenarioError(f"leader.segments[{n}]: starts {gap:.3g} m away from where "
                                     f"segment {n - 1} ends at t = {previous} s (the path must "
