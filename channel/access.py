@@ -173,13 +173,9 @@ class MediumAccess:
 
     def _hear(self, r: _Reception) -> None:
         """Takes the reservation of copy ``r`` into its receiver's slot map where its modem
-        decoded it: in range, not lost, not deaf, not collided (a copy the graph does not
-        carry draws its bit errors here)."""
+        decoded it (_decoded)."""
         r.heard = True
-        deaf, collided = self._overlaps(r)
-        if r.lost or deaf or collided or r.reserved is None:
-            return
-        if not r.edge and self._heard_rng(r.sender, r.receiver).random() < r.error_rate:
+        if r.reserved is None or not self._decoded(r):
             return
         first, n = r.reserved
         claims = self._claims[r.receiver]
@@ -188,6 +184,15 @@ class MediumAccess:
         now = math.floor(r.end / self.slot_s)
         for x in [x for x in claims if x < now]:   # past slots
             del claims[x]
+
+    def _decoded(self, r: _Reception) -> bool:
+        """Whether ``r``'s receiver decoded it, once every sound that can overlap it is on
+        air: in range, not lost, not overlapped by another sound or its own frame, and no bit
+        error (a copy the graph does not carry draws its bit errors here, once)."""
+        deaf, collided = self._overlaps(r)
+        if r.lost or deaf or collided:
+            return False
+        return r.edge or self._heard_rng(r.sender, r.receiver).random() >= r.error_rate
 
     def _sense(self, k: int, frame: _Frame) -> None:
         """CSMA: ``frame``'s sender senses the medium at its time; free: on air (``ordered``:
@@ -222,19 +227,14 @@ class MediumAccess:
     def _quiet_at(self, j: int, t: float) -> float:
         """CSMA ordered: the last end of sound at ``j`` by time ``t`` (s), of a frame it heard
         (in range, on the graph or not) or of its own (0 before any); and, in time order, the
-        sender of each it decoded (in range, not lost, not overlapped by another sound or its
-        own frame, no bit error: a frame the graph does not carry draws its bit errors here)
-        or sent. Every sound that can overlap one ending by ``t`` is on air by then."""
+        sender of each it decoded (_decoded) or sent. Every sound that can overlap one ending
+        by ``t`` is on air by then."""
         ends = self._ends[j]
         past = sorted((e for e in ends if e[0] <= t + TIME_EPS), key=lambda e: (e[0], e[1]))
         for end, sender, r in past:
             self._quiet[j] = max(self._quiet[j], end)
-            if r is not None:
-                deaf, collided = self._overlaps(r)
-                if r.lost or deaf or collided:
-                    continue
-                if not r.edge and self._heard_rng(sender, j).random() < r.error_rate:
-                    continue
+            if r is not None and not self._decoded(r):
+                continue
             self._last_sender[j] = sender
         if past:
             self._ends[j] = [e for e in ends if e[0] > t + TIME_EPS]
