@@ -256,6 +256,7 @@ def write(summary: dict | Summary, out_dir: Path) -> Path:
     data = summary.to_dict() if isinstance(summary, Summary) else summary
     return write_json(Path(out_dir) / "summary.json", data)
 
+
 class SummaryError(ValueError):
     """A file that is not a run's summary.json."""
 

@@ -71,7 +71,8 @@ def _names(text: str) -> list[str]:
     return names
 
 
-#: Commands that are modules of their own (``supervisor.<name>.main``), with their help line.
+#: Commands that are studies of their own (``supervisor.studies.<name>.main``), with their help
+#: line.
 TOOLS = {
     "reproduce": "paper reproductions and benchmarks, long",
     "bench": "speed: in-process against processes",
