@@ -76,9 +76,10 @@ class FleetPlant:
         #: The thrusters' limit (N, N m): what the controller is told it may command
         #: (ControllerConfig.tau_max), and all any command gets.
         self.tau_max = np.asarray(scenario.controller.tau_max, dtype=float)
-        self.nu_limit = DISTURBANCE_NU_LIMIT * np.asarray(scenario.controller.nu_max,
-                                                          dtype=float)
-        self._nu_limit = self.nu_limit.tolist()
+        #: The body velocity eq. 42 is evaluated at is saturated at this (floats: the RK4
+        #: stages use it on floats).
+        self.nu_limit: list[float] = (DISTURBANCE_NU_LIMIT * np.asarray(
+            scenario.controller.nu_max, dtype=float)).tolist()
         self.current = current_field(scenario)
         cfg = scenario.plant
         self.plants: dict[int, Plant] = {}
@@ -106,7 +107,7 @@ class FleetPlant:
         and numpy's clip on a 5-vector costs more than the formula)."""
         if self.scenario.plant.disturbance == "eq42":
             nu = [min(max(float(x), -lim), lim)
-                  for x, lim in zip(state[model.DOF:], self._nu_limit, strict=True)]
+                  for x, lim in zip(state[model.DOF:], self.nu_limit, strict=True)]
             return model.disturbance_eq42(t, nu, p.params)
         return [0.0] * model.DOF
 
