@@ -30,20 +30,16 @@ Choices where the paper is open (docs/choices.md):
 
 One problem, two solvers (``controller.solver``):
 
-- ``"gauss-newton"`` (default): Gauss-Newton SQP on the residual form of the cost, condensed
-  onto the variant's free moves u and the slack (eta(u) by single shooting through f1), each
-  QP solved by the dense active-set solver daqp, warm-started from the variant's last active
-  set; from a start that meets every bound of eq. 19 (the shifted previous plan, rate-limited
-  into the variant's hold), with a backtracking line search on an exact L1 merit function,
-  until the step is below tuning.gn_step_tol. Its work is bounded: at most
-  ``controller.outer_iterations`` per variant and ``outer_budget`` per trigger (each variant
-  at least one). Far from the formation the iterations stall rather than converge (the
-  Gauss-Newton model of the rotating kinematics is poor for large heading changes: the line
-  search takes steps of 1/16 to 1/32 and the merit falls by 1e-5 per iteration), so where
-  they are spent the last iterate is the plan (status BY_BUDGET, counted as
-  ``outer_budget_hits``): every iterate is feasible, and the next trigger goes on from it, as a
-  real-time iteration does. It never calls ipopt. Every decision counts iterations, never time,
-  so a run stays a pure function of its inputs;
+- ``"gauss-newton"`` (default, vehicle.sqp): Gauss-Newton SQP on the residual form of the cost,
+  condensed onto the variant's free moves u and the slack (eta(u) by single shooting through
+  f1), each QP solved by daqp, from a start that meets every bound of eq. 19. Its work is
+  bounded: at most ``controller.outer_iterations`` per variant and ``outer_budget`` per trigger
+  (each variant at least one). Far from the formation the iterations stall rather than converge
+  (the Gauss-Newton model of the rotating kinematics is poor for large heading changes: the line
+  search takes steps of 1/16 to 1/32 and the merit falls by 1e-5 per iteration), so where they
+  are spent the last iterate is the plan (status BY_BUDGET, counted as ``outer_budget_hits``):
+  every iterate is feasible, and the next trigger goes on from it, as a real-time iteration
+  does. It never calls ipopt;
 - ``"ipopt"``: the exact-Hessian interior point reference for every variant.
 
 The problem is defined once, in multiple-shooting variables, in stage order: U_s = u_s (5) and
@@ -61,8 +57,8 @@ import casadi as ca
 import numpy as np
 
 from uuvsim import model
-from uuvsim.scenario import SOLVERS, ControllerConfig, TuningConfig
-from vehicle import qp
+from uuvsim.scenario import SOLVERS, ControllerConfig
+from vehicle import sqp
 
 #: ipopt's options beside its tolerances and iteration limit (ControllerConfig.tuning), from a
 #: cold start (no multipliers yet) ... Iteration limits only: a limit in CPU seconds would make
@@ -91,7 +87,7 @@ _OK_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 #: last_status values of a solved variant: the names of the solvers (uuvsim.scenario.SOLVERS),
 #: and Gauss-Newton's iterate at the end of its iterations.
 BY_GAUSS_NEWTON, BY_IPOPT = SOLVERS
-BY_BUDGET = "budget"
+BY_BUDGET = sqp.BY_BUDGET
 
 
 @dataclass(frozen=True)
@@ -111,120 +107,6 @@ def _failed(interval: int) -> OuterSolution:
     return OuterSolution(interval, np.inf, empty, empty, empty, ok=False)
 
 
-class _Buffered:
-    """A casadi Function called through ``Function.buffer()`` on preallocated arrays: the
-    nonzeros of every input and output, read and written in place (no conversions)."""
-
-    def __init__(self, fn: ca.Function):
-        self._buf, self._call = fn.buffer()
-        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        for i, a in enumerate(self.args):
-            self._buf.set_arg(i, memoryview(a).cast("B"))
-        for i, a in enumerate(self.res):
-            self._buf.set_res(i, memoryview(a).cast("B"))
-
-    def __call__(self, *args) -> list[np.ndarray]:
-        for dst, src in zip(self.args, args, strict=True):
-            dst[:] = src
-        self._call()
-        return self.res
-
-
-class _GaussNewton:
-    """Condensed Gauss-Newton data of the outer problem, on the moves u and the slack.
-
-    ``sensitivity(u, p)`` gives G = d eta / d u of eta(1..N) through f1; ``point(u, slack, p)``
-    the multiple-shooting z of the moves (its gaps closed by the rollout), its cost and the
-    terminal-set row's value; ``data(z, p, lam)`` the diagonal Gauss-Newton Hessian, the
-    gradient, the terminal-set row and its value of the multiple-shooting problem at z. The
-    condensed QP follows by the chain rule (see OuterNmpc).
-    """
-
-    def __init__(self, sensitivity: ca.Function, point: ca.Function, data: ca.Function):
-        self.sensitivity = _Buffered(sensitivity)
-        self.point = _Buffered(point)
-        self.data = _Buffered(data)
-
-
-@dataclass(frozen=True)
-class _ShootingPoint:
-    """A Gauss-Newton iterate: its moves, slack, shooting point z, cost and terminal-set
-    violation (what the exact L1 merit function cost + mu * violation needs; the other rows of
-    g, the gaps, are closed by the rollout)."""
-
-    u: np.ndarray
-    slack: float
-    z: np.ndarray
-    cost: float
-    violation: float
-
-    def merit(self, mu: float) -> float:
-        return self.cost + mu * self.violation
-
-
-class _VariantQp:
-    """The QP of one variant's Gauss-Newton step, on its free moves and the slack, with what
-    its last solve leaves for the next (in this trigger or the next): daqp's working set, a
-    warm start (successive QPs of a variant differ little, and in a transient dozens of bounds
-    are active, which a cold dual active-set start adds one at a time).
-
-    Variables [du (free moves); dslack]; simple bounds on all of them, then the rows: the nu
-    box of each free stage (L m restricted to the free moves) and the terminal set (last row,
-    filled per step). Near the formation the nu box is inactive and daqp's set-up, which grows
-    with the rows, is half as long without it: the QP is solved first with the terminal row
-    only and taken if its step stays inside the box (it is then the whole QP's solution: the
-    QP is convex), else solved with every row, and straight away with every row while the
-    variant's last QP had one of the box's active (measured: keeping only the active rows
-    and adding the violated ones takes 1.6 solves per step in a transient, and is slower).
-    """
-
-    def __init__(self, free: np.ndarray, lm: np.ndarray, tuning: TuningConfig):
-        #: The variant's free moves (indices into the N*5 moves) and L m on them.
-        self.free = free
-        self.lm = lm
-        self.nu_box_slack = tuning.nu_box_slack
-        nf = free.size
-        self.hess = np.zeros((nf + 1, nf + 1))
-        self.hess[-1, -1] = tuning.gn_slack_curvature
-        self.rows = np.zeros((nf + 1, nf + 1))
-        self.rows[:-1, :-1] = lm
-        #: daqp's flags of every bound and row (0 inactive, 1 active at the upper bound, 3 at
-        #: the lower one), and the multipliers of the last solution (0 for rows left out).
-        self.sense = np.zeros(2 * nf + 2, dtype=np.int32)
-        self.multipliers = np.zeros(2 * nf + 2)
-        self.box_active = False
-        #: The QP without the nu box: the simple bounds and the terminal row.
-        self._relaxed = np.r_[np.arange(nf + 1), 2 * nf + 1]
-        self._terminal_row = np.array([nf])
-
-    def solve(self, q, upper, lower, nu_now, nu_max) -> tuple[np.ndarray, bool]:
-        """The step [du; dslack] and whether daqp solved it. ``upper``, ``lower``: every bound
-        and row, as for the whole QP; ``nu_now``, ``nu_max``: nu of the free stages now, and
-        its bound."""
-        nf = self.free.size
-        keep = None
-        if not self.box_active:
-            keep = self._relaxed
-            dx, solved, lam = qp.solve(self.hess, q, self.rows[self._terminal_row],
-                                       upper[keep], lower[keep], self.sense[keep])
-            if solved and np.any(np.abs(nu_now + self.lm @ dx[:-1]) > nu_max + self.nu_box_slack):
-                keep = None
-        if keep is None:
-            dx, solved, lam = qp.solve(self.hess, q, self.rows, upper, lower, self.sense)
-        if not solved:
-            return dx, False
-        m = self.multipliers
-        if keep is None:
-            m[:] = lam
-        else:
-            m[:] = 0.0
-            m[keep] = lam
-        self.sense[:] = np.where(m > 0, 1, np.where(m < 0, 3, 0))  # daqp: lam < 0 at lower
-        self.box_active = bool(np.any(m[nf + 1:-1] != 0.0))
-        return dx, True
-
-
 class OuterNmpc:
     """P_{i,1} for one vehicle with ``n_neighbours`` follower neighbour slots."""
 
@@ -237,8 +119,6 @@ class OuterNmpc:
         #: The variants H = 1..h_max solved at a trigger.
         self.h_max = config.h_max if h_max is None else h_max
         self._warm: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._terminal_multiplier: dict[int, float] = {}
-        self._variant_qps: dict[int, _VariantQp] = {}
         #: How the last solve of each variant ended: BY_GAUSS_NEWTON (converged), BY_BUDGET
         #: (Gauss-Newton's iterate when its iterations were spent), BY_IPOPT, or why it failed.
         self.last_status: dict[int, str] = {}
@@ -344,42 +224,11 @@ class OuterNmpc:
             self._cold = ca.nlpsol("outer_cold", "ipopt", nlp, cold)
             self._warm_solver = ca.nlpsol("outer_warm", "ipopt", nlp, {**cold, **_IPOPT_WARM})
 
-    def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> _GaussNewton:
-        """The functions of the condensed Gauss-Newton step (see :meth:`_solve_gauss_newton`).
-
-        The Gauss-Newton Hessian 2 Jr'Jr of the multiple-shooting problem is diagonal (every
-        residual of eq. 18 depends on one variable), and so is the curvature of the terminal
-        set, lam_t d2T (its multiplier from the previous QP times its second derivative, which
-        plain Gauss-Newton drops and then oscillates while the set is active). Neither the cost
-        nor the terminal set depends on the velocity states nu(s) directly (they act through
-        eta), so the chain rule needs only the moves, the poses and the slack.
-        """
+    def _build_gauss_newton(self, z, p, r, cost, g, slack, rollout_symbols) -> sqp.GaussNewton:
+        """The Gauss-Newton solver of this problem (vehicle.sqp), with the single-shooting
+        rollout it condenses through: eta(1..N) as functions of the moves, through the same f1."""
         n, dof = self.n, model.DOF
         eta0, nu_prev, mask, nu_first, use_first = rollout_symbols
-        lam = ca.SX.sym("lam_terminal")
-        jr = ca.jacobian(r, z)
-        terminal_hess, _ = ca.hessian(g[-1], z)
-        hess = 2 * ca.mtimes(jr.T, jr) + lam * terminal_hess
-        rows, cols = hess.sparsity().get_triplet()
-        if rows != cols:
-            raise AssertionError("the outer Gauss-Newton Hessian must be diagonal")
-        grad = 2 * ca.mtimes(jr.T, r) + self.config.terminal_slack_weight * ca.jacobian(
-            slack, z).T
-        a_t = ca.gradient(g[-1], z)
-        inu = list(map(int, self._idx_nu.ravel()))
-        if any(ca.depends_on(e, z[inu]) for e in (cost, g[-1])):
-            raise AssertionError("the outer cost and terminal set must not act on nu directly")
-        diag = ca.densify(ca.diag(hess))
-        grad = ca.densify(grad)
-        a_t = ca.densify(a_t)
-        iu, ie = (list(map(int, i.ravel())) for i in (self._idx_u, self._idx_eta))
-        ks = list(map(int, self._idx_slack))
-        # Split by kind of variable: moves u, poses eta, the slack (both copies).
-        data = ca.Function("outer_gn_data", [z, p, lam], [
-            diag[iu], diag[ie], grad[iu], grad[ie], ca.sum1(grad[ks]),
-            a_t[iu], a_t[ie], ca.sum1(a_t[ks]), g[-1]])
-        check = ca.Function("outer_check", [z, p], [cost, ca.densify(g)])
-        # Single shooting: eta(1..N) as functions of the moves, through the same f1.
         u = ca.SX.sym("u", n * dof)
         eta, nu, etas = eta0, nu_prev, []
         for s in range(n):
@@ -387,33 +236,10 @@ class OuterNmpc:
             nu_kin = _first_velocity(nu, nu_first, use_first) if s == 0 else nu
             eta = ca.vertcat(*model.euler_eta(eta, nu_kin, self.dt, ca))
             etas.append(eta)
-        etas = ca.vertcat(*etas)
-        sensitivity = ca.Function("outer_sensitivity", [u, p],
-                                  [ca.densify(ca.jacobian(etas, u))])
-        # The line search's point: z of (u, slack) with its gaps closed by the rollout, its
-        # cost and terminal-set value, in one call. nu(0..N-1) is the moves' running sum plus
-        # nu(-1), in that order (as numpy's cumsum of the moves then + nu(-1) sums it), so that z
-        # is bit for bit the one the line search used when it was assembled in numpy.
-        slack_sym = ca.SX.sym("slack")
-        parts = [None] * self._nz
-        acc = 0
-        for s in range(n):
-            acc = acc + mask[s] * u[s * dof:(s + 1) * dof]
-            for d in range(dof):
-                parts[self._idx_u[s, d]] = u[s * dof + d]
-                parts[self._idx_nu[s, d]] = nu_prev[d] + acc[d]
-                parts[self._idx_eta[s, d]] = etas[s * dof + d]
-        for k in self._idx_slack:
-            parts[k] = slack_sym
-        z_of_u = ca.vertcat(*parts)
-        point_cost, point_g = check(z_of_u, p)
-        point = ca.Function("outer_point", [u, slack_sym, p],
-                            [point_cost, point_g[-1], z_of_u])
-        # nu(0..N-1) = nu(-1) + L (m u): L sums the moves up to each stage.
-        self._cumulate = np.kron(np.tril(np.ones((n, n))), np.eye(dof))
-        self._nu_max = np.tile(np.asarray(self.config.nu_max, dtype=float), n)
-        self._dnu_max = np.tile(np.asarray(self.config.dnu_max, dtype=float), n)
-        return _GaussNewton(sensitivity, point, data)
+        problem = sqp.Problem(z, p, r, cost, g, slack, nu_prev, mask, u, ca.vertcat(*etas))
+        layout = sqp.Layout(self._idx_u, self._idx_eta, self._idx_nu, self._idx_slack,
+                            self._lbz, self._ubz)
+        return sqp.GaussNewton(problem, layout, self.config)
 
     # --- parameters and guesses --------------------------------------------------------------
 
@@ -470,8 +296,8 @@ class OuterNmpc:
         """Drops what the solver keeps between triggers (the terminal multipliers, the QPs'
         active sets, ipopt's multipliers): a vehicle that starts again starts as a new one."""
         self._warm.clear()
-        self._terminal_multiplier.clear()
-        self._variant_qps.clear()
+        if self._gn is not None:
+            self._gn.forget()
 
     def solve_all(self, eta0: np.ndarray, nu0: np.ndarray, ref: np.ndarray,
                   neighbours: list[np.ndarray | None], x0: np.ndarray,
@@ -521,139 +347,12 @@ class OuterNmpc:
 
     def _solve_gauss_newton(self, interval: int, p: np.ndarray, x0: np.ndarray,
                             eta0: np.ndarray, iterations: int) -> OuterSolution:
-        """Condensed Gauss-Newton SQP from a feasible start near x0's velocity plan, for at most
-        ``iterations`` steps.
-
-        Each step solves, with daqp, the QP in (du, dslack) of the problem linearised at u, on
-        the variant's free moves only (a held move u_s, m_s = 0, is 0 throughout, and the nu box
-        of a held stage repeats the stage before it: both are left out of the QP):
-
-            min 0.5 du' (diag(h_u) + G' diag(h_eta) G) du + (g_u + G' g_eta)' du
-                + g_slack dslack
-            s.t. the dnu and nu boxes of eq. 19 (nu = nu(-1) + L m u), slack >= 0, and the
-                 terminal set linearised: T + a_u' du - dslack <= sigma_1 + slack
-
-        (h, g: the diagonal Gauss-Newton Hessian and the gradient in the multiple-shooting
-        variables; G = d eta / d u; a: the terminal set's gradient), warm-started from the
-        active set of the variant's previous QP, then backtracks on the exact L1 merit function
-        cost + mu max(0, terminal-set violation). Every iterate meets the boxes (they are linear
-        in u and the start meets them), so the last one is a plan the vehicle may fly: where the
-        steps have not fallen below tuning.gn_step_tol when ``iterations`` are spent, it is used
-        with its slack raised to cover the terminal set (status BY_BUDGET).
-        """
-        gn, n, dof, t = self._gn, self.n, model.DOF, self.config.tuning
-        nv = n * dof
-        mask = self.move_mask(interval)
-        nu_prev = p[dof:2 * dof]
-        qp_data = self._variant_qp(interval, mask)
-        free, hess, rows = qp_data.free, qp_data.hess, qp_data.rows
-        nf = free.size
-        nu_max, dnu_max = self._nu_max[free], self._dnu_max[free]
-        u = self._feasible_moves(x0[self._idx_nu], nu_prev, mask)
-        point = self._point(u, 0.0, p)
-        if point.violation > 0:                          # start inside Omega + slack
-            point = self._point(u, point.violation, p)
-        slack = point.slack
-        lam = self._terminal_multiplier.get(interval, 0.0)
-        rho = self.config.terminal_slack_weight
-        diagonal = np.arange(nf)
-        q = np.empty(nf + 1)
-        upper = np.empty(2 * nf + 2)
-        lower = np.empty(2 * nf + 2)
-        step, used = np.inf, 0
-        while used < iterations and step > t.gn_step_tol:
-            big_g = gn.sensitivity(u, p)[0].reshape((nv, nv), order="F")[:, free]
-            z = point.z
-            h_u, h_eta, g_u, g_eta, g_s, a_u, a_eta, a_s, t_val = gn.data(z, p, lam)
-            hess[:-1, :-1] = big_g.T @ (h_eta[:, None] * big_g)
-            hess[diagonal, diagonal] += h_u[free] + t.gn_regularisation
-            q[:-1] = g_u[free] + big_g.T @ g_eta
-            q[-1] = g_s[0]
-            rows[-1, :-1] = a_u[free] + big_g.T @ a_eta
-            rows[-1, -1] = a_s[0]
-            nu_now = z[self._idx_nu].ravel()[free]
-            u_free = u[free]
-            upper[:nf], lower[:nf] = dnu_max - u_free, -dnu_max - u_free
-            upper[nf], lower[nf] = np.inf, -slack
-            upper[nf + 1:-1], lower[nf + 1:-1] = nu_max - nu_now, -nu_max - nu_now
-            upper[-1], lower[-1] = self._ubg[-1] - t_val[0], -np.inf
-            dx, solved = qp_data.solve(q, upper, lower, nu_now, nu_max)
-            used += 1
-            if not solved or not np.isfinite(dx).all():
-                self.last_iterations = used
-                self.last_status[interval] = "gauss-newton: QP failed"
-                return _failed(interval)
-            lam = max(0.0, float(qp_data.multipliers[-1]))
-            du = np.zeros(nv)
-            du[free] = dx[:-1]
-            ds = dx[-1]
-            mu = max(rho, 2.0 * lam)
-            here = point.merit(mu)
-            alpha = 1.0
-            while True:
-                trial = self._point(np.clip(u + alpha * du, -self._dnu_max, self._dnu_max),
-                                    max(0.0, slack + alpha * ds), p)
-                if alpha <= t.gn_min_step or trial.merit(mu) <= here:
-                    break
-                alpha *= 0.5
-            point, u, slack = trial, trial.u, trial.slack
-            step = float(max(np.max(np.abs(alpha * du)), abs(alpha * ds)))
-        self.last_iterations = used
-        status = BY_GAUSS_NEWTON
-        if step > t.gn_step_tol:
-            status = BY_BUDGET
-            if point.violation > 0:
-                point = self._point(u, slack + point.violation, p)
-        z, cost = point.z, point.cost
-        violation = max(point.violation, float(np.max(self._lbz - z)),
-                        float(np.max(z - self._ubz)))
-        if violation > t.feasibility_tol or not np.isfinite(cost) or not np.isfinite(z).all():
-            self.last_status[interval] = f"gauss-newton: infeasible by {violation:.3g}"
+        result = self._gn.solve(interval, p, x0, self.move_mask(interval), iterations)
+        self.last_iterations = result.iterations
+        self.last_status[interval] = result.status
+        if result.z is None:
             return _failed(interval)
-        self._terminal_multiplier[interval] = lam
-        self.last_status[interval] = status
-        return self._solution(interval, z, cost, eta0)
-
-    def _feasible_moves(self, nu_target: np.ndarray, nu_prev: np.ndarray,
-                        mask: np.ndarray) -> np.ndarray:
-        """Moves u (flat, N*5) that follow the velocities nu_target(0..N-1) as closely as the
-        dnu box allows, held where the variant holds them (m_s = 0), and keep nu in its box: a
-        start that meets every bound of eq. 19 (nu(-1) is inside the box). The target is
-        clipped into the nu box first; following it then never leaves the box."""
-        dof = model.DOF
-        dnu_max, nu_max = self._dnu_max[:dof], self._nu_max[:dof]
-        stages = np.flatnonzero(mask)
-        target = np.clip(nu_target[stages], -nu_max, nu_max)
-        start = np.clip(nu_prev, -nu_max, nu_max)
-        u = np.zeros((self.n, dof))
-        moves = np.diff(target, axis=0, prepend=start[None, :])
-        if np.all(np.abs(moves) <= dnu_max):        # the plan itself (the usual case)
-            u[stages] = moves
-            return u.ravel()
-        # Rate-limited, stage by stage (on floats: 5 numbers a stage, numpy's overhead would be
-        # most of the work).
-        nu, limit = start.tolist(), dnu_max.tolist()
-        for s, goal in zip(stages.tolist(), target.tolist(), strict=True):
-            move = [min(max(g - v, -d), d) for g, v, d in zip(goal, nu, limit, strict=True)]
-            u[s] = move
-            nu = [v + m for v, m in zip(nu, move, strict=True)]
-        return u.ravel()
-
-    def _variant_qp(self, interval: int, mask: np.ndarray) -> _VariantQp:
-        """The variant's QP structure (made once per variant, kept with its warm start)."""
-        cached = self._variant_qps.get(interval)
-        if cached is None:
-            free = np.flatnonzero(np.repeat(mask, model.DOF))
-            cached = self._variant_qps[interval] = _VariantQp(
-                free, self._cumulate[np.ix_(free, free)], self.config.tuning)
-        return cached
-
-    def _point(self, u, slack: float, p) -> _ShootingPoint:
-        """The moves u and the slack as a multiple-shooting point, with its cost and the
-        terminal set's violation."""
-        cost, terminal, z = self._gn.point(u, slack, p)
-        return _ShootingPoint(u, slack, z.copy(), float(cost[0]),
-                              max(0.0, float(terminal[0]) - self._ubg[-1]))
+        return self._solution(interval, result.z, result.cost, eta0)
 
     def _solve_ipopt(self, interval: int, p: np.ndarray, x0: np.ndarray,
                      eta0: np.ndarray) -> OuterSolution:
