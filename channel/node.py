@@ -37,7 +37,7 @@ def run(args, scenario: Scenario, log) -> int:
         if m.role == "supervisor" and c.action == "incarnation":
             live.incarnation(c.text, c.target, c.value)
         if m.role == "ocean" and c.action == "join" and c.target in ids:
-            members.join(c.target, c.value)
+            members.join(c.target, c.value, c.text)
             log.info("vehicle %d joins at step %d", c.target, c.value)
 
     with node.connect(args, ROLE, 0, log) as b:

@@ -69,7 +69,8 @@ class Ocean:
         self.done: set[int] = set()
         #: Each vehicle's newest step with a valid command.
         self.last_command: dict[int, int] = {}
-        self.members = node.Membership(self.live, self.ids, args.start_step, self.announce_left)
+        self.members = node.Membership(self.live, self.ids, args.start_step, self.announce_left,
+                                       now=lambda: self.step_now)
         self.b: bus.Bus | None = None
 
     # --- the bus's callbacks ------------------------------------------------------------------
@@ -84,12 +85,13 @@ class Ocean:
             self.last_command[i] = max(self.last_command.get(i, -1), m.step)
         return cause
 
-    def announce_left(self, i: int, cause: str) -> None:
+    def announce_left(self, change: membership.Change) -> None:
+        i = change.target
         if self.last_command.get(i) == self.scenario.steps - 1:
             return      # it has done its last step: the end of the run, not a departure
-        self.b.publish(topics.CONTROL, None, self.step_now,
-                       codec.Control(action="left", target=i, value=self.step_now, text=cause))
-        self.log.warning("vehicle %d left at step %d (%s)", i, self.step_now, cause)
+        self.b.publish(topics.CONTROL, None, self.step_now, codec.Control(
+            action="left", target=i, value=change.step, text=change.cause))
+        self.log.warning("vehicle %d left at step %d (%s)", i, change.step, change.cause)
 
     def on_fault(self, parameters: str) -> bytes:
         """``step=N`` or ``step=next``: hold the clock at that step for a fault."""
@@ -127,14 +129,13 @@ class Ocean:
             raise ValueError(f"no vehicle {i} in this run")
         fields = topics.query_fields(parameters)
         cause = fields.get("cause", topics.RESTARTED).replace("-", " ")
-        step = membership.join_step(self.step_now)
         with self.mailbox.cond:
             self.holds.discard(i)
-        self.members.join(i, step)
-        self.b.publish(topics.CONTROL, None, self.step_now,
-                       codec.Control(action="join", target=i, value=step, text=cause))
-        self.log.info("vehicle %d joins at step %d (%s)", i, step, cause)
-        return json.dumps({"step": step}).encode()
+        change = self.members.join(i, membership.join_step(self.step_now), cause)
+        self.b.publish(topics.CONTROL, None, self.step_now, codec.Control(
+            action="join", target=i, value=change.step, text=cause))
+        self.log.info("vehicle %d joins at step %d (%s)", i, change.step, cause)
+        return json.dumps({"step": change.step}).encode()
 
     # --- the clock ----------------------------------------------------------------------------
 

@@ -62,8 +62,9 @@ CORRECTION_THRESHOLD_RAD = 1e-3
 #: dnu_max spans this many units of the int8 differences (127 leaves half a unit for the
 #: error feedback).
 DELTA_STEPS = 126
-#: The largest interval (steps) the header can carry.
+#: The largest interval (steps) and sender id the header can carry (one byte each).
 INTERVAL_LIMIT = 255
+ID_LIMIT = 255
 _HEADER = struct.Struct("<BHBB")
 _POSE = struct.Struct("<5i")
 _NU0 = struct.Struct("<5h")
@@ -181,7 +182,7 @@ class CompactCodec:
 
     def encode(self, packet: Packet) -> bytes:
         """The modem frame of ``packet`` (see the module docstring)."""
-        if not 0 <= packet.sender <= 255 or not 1 <= packet.interval <= INTERVAL_LIMIT:
+        if not 0 <= packet.sender <= ID_LIMIT or not 1 <= packet.interval <= INTERVAL_LIMIT:
             raise CompactError(f"packet of {packet.sender}: sender or interval "
                                f"{packet.interval} out of range")
         if packet.nu.shape[0] != self.horizon or packet.eta.shape[0] != self.horizon + 1:
@@ -283,3 +284,19 @@ class CompactCodec:
         sent_step = step - ((step - residue) % 65536)
         return Packet(sender=sender, sent_step=sent_step, interval=interval, eta=eta, nu=nu,
                       leader=leader), at
+
+
+def check_fits(scenario) -> None:
+    """Whether every packet of a run of ``scenario`` (a uuvsim.scenario.Scenario) fits the
+    frame's ranges; ValueError naming the scenario key that does not."""
+    c = scenario.controller
+    if max(c.nu_max) > NU_LIMIT:
+        raise ValueError(f"controller.nu_max: the compact packet carries |nu| up to "
+                         f"{NU_LIMIT:g}, got {max(c.nu_max)}")
+    for where, value in (("controller.h_max", c.h_max),
+                         ("leader.broadcast_every", scenario.leader.broadcast_every)):
+        if value > INTERVAL_LIMIT:
+            raise ValueError(f"{where}: the compact packet carries intervals up to "
+                             f"{INTERVAL_LIMIT}, got {value}")
+    if max(scenario.follower_ids) > ID_LIMIT:
+        raise ValueError(f"fleet.followers: the compact packet carries ids up to {ID_LIMIT}")

@@ -228,46 +228,47 @@ class Liveness:
 
 
 class Membership:
-    """Which vehicles take part in step k (for the ocean and the channel).
+    """Which vehicles take part in step k (for the ocean and the channel), by the rules of
+    uuvsim.membership, under the mailbox's lock (Zenoh's threads call in).
 
     Every vehicle of the scenario is a member from the first step. One whose process exits
     leaves (after the grace period for its last messages); one that misses a deadline is
     dropped (:meth:`drop`); one that (re)starts, or comes back, takes part again only from the
-    step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`). ``on_left(i,
-    cause)`` is told of every departure.
+    step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`). ``on_left`` is
+    told of every departure (a membership.Change), stamped with the step ``now()`` gives.
     """
 
-    def __init__(self, live: Liveness, ids, start_step: int, on_left=None):
+    def __init__(self, live: Liveness, ids, start_step: int, on_left=None, now=None):
         self.live = live
-        #: The rules (uuvsim.membership), under the mailbox's lock: Zenoh's threads call in.
         self.members = membership.Members(ids, start_step)
         self.on_left = on_left
+        self.now = now if now is not None else (lambda: start_step)
         live.on_death = self._on_death
 
     @property
     def left(self) -> set[int]:
         return self.members.left
 
-    def _on_death(self, role: str, ident: int) -> None:
-        if role != "vehicle":
-            return
+    def _leave(self, i: int, cause: str) -> None:
         with self.live.mailbox.cond:
-            gone = self.members.leave(ident)
-        if gone and self.on_left is not None:
-            self.on_left(ident, topics.EXITED)
+            change = self.members.leave(i, self.now(), cause)
+        if change is not None and self.on_left is not None:
+            self.on_left(change)
+
+    def _on_death(self, role: str, ident: int) -> None:
+        if role == "vehicle":
+            self._leave(ident, topics.EXITED)
 
     def drop(self, i: int) -> None:
         """Vehicle i missed a deadline: it is no member until it joins again."""
-        with self.live.mailbox.cond:
-            gone = self.members.leave(i)
-        if gone and self.on_left is not None:
-            self.on_left(i, topics.HUNG)
+        self._leave(i, topics.HUNG)
 
-    def join(self, i: int, step: int) -> None:
+    def join(self, i: int, step: int, cause: str) -> membership.Change:
         """Vehicle i takes part again from ``step`` (uuvsim.membership.join_step)."""
         with self.live.mailbox.cond:
-            self.members.join(i, step)
+            change = self.members.join(i, step, cause)
             self.live.mailbox.cond.notify_all()
+        return change
 
     def expected(self, i: int, k: int) -> bool:
         """Whether vehicle i's message of step k is to be waited for."""

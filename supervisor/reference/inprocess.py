@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from channel import model as channel_model
 from ocean.plant import FleetPlant
 from supervisor.results.summary import SummaryBuilder, channel_section
-from uuvsim import codec, membership, topics
+from uuvsim import codec, membership
 from uuvsim.membership import Members
 from uuvsim.path import ReferencePath, leader_packet
 from uuvsim.scenario import Fault, Scenario
@@ -63,7 +63,7 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
     path = ReferencePath(scenario.leader)
     controllers = {} if controllers is None else controllers
     controllers.update({i: DrmpcController(scenario, i) for i in scenario.follower_ids})
-    fleet = _Fleet(Members(scenario.follower_ids))
+    members = Members(scenario.follower_ids)
     faults = _faults_by_step(scenario)
     summary = SummaryBuilder(scenario, "in-process")
     c = scenario.controller
@@ -71,8 +71,8 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
         if stop is not None and stop():
             break
         late = tuple(i for fault in faults.get(k, ())
-                     if (i := _apply(fault, controllers, fleet, summary, scenario)) is not None)
-        running = fleet.members.at(k)
+                     if (i := _apply(fault, controllers, members, summary, scenario)) is not None)
+        running = members.at(k)
         inbox, deliveries, events = channel.deliver(k)
         eta0, _ = path.sample(k * scenario.dt_s)
         measured = {i: plant.measurement(i) for i in scenario.follower_ids}
@@ -117,46 +117,21 @@ def _faults_by_step(scenario: Scenario) -> dict[int, list[Fault]]:
     return out
 
 
-@dataclass
-class _Fleet:
-    """Who takes part (the membership rules, uuvsim.membership) and whose controller is frozen
-    (stopped: hung)."""
-
-    members: Members
-    stopped: set[int] = field(default_factory=set)
-
-
-def _apply(fault: Fault, controllers: dict, fleet: _Fleet, summary: SummaryBuilder,
+def _apply(fault: Fault, controllers: dict, members: Members, summary: SummaryBuilder,
            scenario: Scenario) -> int | None:
-    """A vehicle fault at its exact step, as the processes carry it out (uuvsim.membership).
-
-    kill: the vehicle is gone (its plant drifts under the silent-thrust policy); restart: a
-    fresh controller joins at join_step from the true state; stop: a hang past the deadline
-    (silent, controller frozen); cont: it falls behind and joins again at join_step, from the
-    true state. Returns the vehicle the fault made late (a stop), or None.
-    """
+    """A vehicle fault at its exact step, by the rules the processes follow
+    (uuvsim.membership.Members.fault). Returns the vehicle the fault made late (a stop), or
+    None."""
     i, k = fault.target, fault.step(scenario.dt_s)
-    members = fleet.members
     summary.add_fault(k, fault.action, i, "scenario")
-    if fault.action in ("kill", "restart"):
-        if members.leave(i):
-            summary.add_membership(k, "left", i, topics.KILLED)
-        fleet.stopped.discard(i)
-        if fault.action == "restart":
-            controllers[i] = DrmpcController(scenario, i)
-            members.join(i, membership.join_step(k))
-            summary.add_membership(membership.join_step(k), "joined", i, topics.RESTARTED)
-    # a stop hangs a vehicle that took part in the step before (the faults of a step land
-    # before its joins, as the ocean holds the clock for them before it opens the step)
-    elif fault.action == "stop" and members.member(i, max(k - 1, 0)):
-        members.leave(i)
-        fleet.stopped.add(i)
-        summary.deadline_misses[i] += 1
-        summary.add_membership(k, "left", i, topics.HUNG)
-        return i
-    elif fault.action == "cont" and i in fleet.stopped:
-        fleet.stopped.discard(i)
+    effect = members.fault(fault.action, i, k)
+    if effect.controller == membership.NEW_CONTROLLER:
+        controllers[i] = DrmpcController(scenario, i)
+    elif effect.controller == membership.REJOIN:
         controllers[i].rejoin()
-        members.join(i, membership.join_step(k))
-        summary.add_membership(membership.join_step(k), "joined", i, topics.FELL_BEHIND)
+    for change in effect.changes:
+        summary.add_membership(change)
+    if effect.deadline_miss:
+        summary.deadline_misses[i] += 1
+        return i
     return None

@@ -22,6 +22,7 @@ import numpy as np
 from uuvsim import model
 from uuvsim.codec import OUTCOME_FIELDS, OUTCOMES, REJECT_CAUSES, ChannelTotals
 from uuvsim.files import write_json
+from uuvsim.membership import Change
 from uuvsim.scenario import Scenario
 
 SCHEMA = 1
@@ -130,12 +131,12 @@ class SummaryBuilder:
         if action == "restart":
             self.restarts[target] += 1
 
-    def add_membership(self, step: int, event: str, target: int, cause: str) -> None:
-        """Follower ``target`` left or joined the run at ``step`` (topics: EXITED, ...)."""
-        if target in self.membership:
-            self.membership[target].append({"step": step,
-                                            "t_s": round(step * self.scenario.dt_s, 9),
-                                            "event": event, "cause": cause})
+    def add_membership(self, change: Change) -> None:
+        """A follower left or joined the run (uuvsim.membership)."""
+        if change.target in self.membership:
+            self.membership[change.target].append({
+                "step": change.step, "t_s": round(change.step * self.scenario.dt_s, 9),
+                "event": change.event, "cause": change.cause})
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool,
                       solve_ms: tuple[float, float] | None = None, budget_hits: int = 0,

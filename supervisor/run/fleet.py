@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from supervisor.run.options import RunOptions
-from uuvsim import access, topics
+from uuvsim import access, membership, topics
 from uuvsim.files import write_json
 from uuvsim.scenario import Scenario
 
@@ -284,7 +284,7 @@ class Fleet:
                     "faults": [{"step": f.step, "action": f.action, "target": f.target,
                                 "source": f.source, "result": f.result} for f in self.done]}
 
-    ACTIONS = ("kill", "restart", "stop", "cont")
+    ACTIONS = membership.VEHICLE_FAULTS
 
     def _check(self, action: str, target: int) -> None:
         if action not in self.ACTIONS:

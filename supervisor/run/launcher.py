@@ -28,8 +28,9 @@ from supervisor.results.recording import Recorder
 from supervisor.results.series import SeriesWriter
 from supervisor.run.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
 from supervisor.run.options import RunOptions
-from uuvsim import access, bus, codec, node, topics
+from uuvsim import access, bus, codec, membership, node, topics
 from uuvsim import scenario as scenario_mod
+from uuvsim.membership import Change
 from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
 
@@ -65,7 +66,7 @@ class Collector:
     #: False in real time: a late command is applied a step later, and its broadcast went out.
     lockstep: bool = True
     #: Departures and joins announced by the ocean: (step, event, vehicle, cause).
-    membership: list[tuple[int, str, int, str]] = field(default_factory=list)
+    membership: list[Change] = field(default_factory=list)
     #: What the supervisor itself rejected, by cause (its bus's, and the telemetry below).
     own_rejected: dict[str, int] = field(
         default_factory=lambda: dict.fromkeys(codec.REJECT_CAUSES, 0))
@@ -120,8 +121,9 @@ class Collector:
         if m.role != "ocean" or c.action not in ("left", "join"):
             return
         with self.lock:
-            self.membership.append((c.value, "left" if c.action == "left" else "joined",
-                                    c.target, c.text))
+            self.membership.append(Change(
+                c.value, membership.LEFT if c.action == "left" else membership.JOINED,
+                c.target, c.text))
 
     def on_channel(self, m: codec.Message, _i) -> None:
         r = m.body
@@ -175,10 +177,10 @@ class Collector:
         """The last plant messages, and the membership events; ``killed``: (step, vehicle) of
         the kills the supervisor did (an exit then is a kill)."""
         self.drain()
-        for step, event, i, cause in self.membership:
-            if cause == topics.EXITED and (step, i) in killed:
-                cause = topics.KILLED
-            self.builder.add_membership(step, event, i, cause)
+        for change in self.membership:
+            if change.cause == topics.EXITED and (change.step, change.target) in killed:
+                change = dataclasses.replace(change, cause=topics.KILLED)
+            self.builder.add_membership(change)
         self.builder.channel = summary_mod.channel_section(self.channel_totals)
         rejected = dict(self.own_rejected)
         for counts in self.rejected_by.values():

@@ -14,7 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from uuvsim import files
+from uuvsim import compact, files
 from uuvsim.scenario.base import SOLVERS, ScenarioError
 from uuvsim.scenario.faults import Fault
 from uuvsim.scenario.run import Scenario
@@ -105,10 +105,22 @@ def from_dict(table: dict, source: str = "<dict>",
     """Builds and checks a Scenario from a parsed TOML table; errors name ``source``, or, for a
     merged table, the file in ``sources`` (key path -> file) that set the bad key."""
     try:
-        scenario = _build(Scenario, table, "")
-        scenario.check()
+        scenario = _checked(_build(Scenario, table, ""))
     except ScenarioError as err:
         raise ScenarioError(f"{_source_of(str(err), source, sources)}: {err}") from None
+    return scenario
+
+
+def _checked(scenario: Scenario) -> Scenario:
+    """The scenario, checked (Scenario.check), and, where its packets go as the compact modem
+    frame, checked to fit the frame's ranges (uuvsim.compact.check_fits: the wire format's own
+    limits, which the schema does not know)."""
+    scenario.check()
+    if scenario.channel.packet == "compact":
+        try:
+            compact.check_fits(scenario)
+        except ValueError as err:
+            raise ScenarioError(str(err)) from None
     return scenario
 
 
@@ -313,12 +325,10 @@ def with_faults(scenario: Scenario, entries: list, source: str) -> Scenario:
             faults.append(_build(Fault, table, where))
         except ScenarioError as err:
             raise ScenarioError(f"{source}: {err}") from None
-    out = dataclasses.replace(scenario, faults=tuple(faults))
     try:
-        out.check()
+        return _checked(dataclasses.replace(scenario, faults=tuple(faults)))
     except ScenarioError as err:
         raise ScenarioError(f"{source}: {err}") from None
-    return out
 
 
 def with_overrides(scenario: Scenario, seed: int | None = None,
@@ -337,9 +347,7 @@ def with_overrides(scenario: Scenario, seed: int | None = None,
             raise ScenarioError(f"--duration {duration_s}: longer than the scenario's "
                                 f"{scenario.duration_s} s")
         changes["duration_s"] = duration_s
-    out = dataclasses.replace(scenario, **changes)
     try:
-        out.check()
+        return _checked(dataclasses.replace(scenario, **changes))
     except ScenarioError as err:
         raise ScenarioError(f"{scenario.name}: {err}") from None
-    return out

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from uuvsim import compact
 from uuvsim.scenario.base import (
     ScenarioError,
 )
@@ -69,22 +68,6 @@ class Scenario:
         self.ocean.check("ocean")
         check_leader(self.leader)
         check_fleet(self.fleet)
-        if self.channel.packet == "compact":
-            check_compact(self)
         for n, fault in enumerate(self.faults):
             fault.check(f"faults[{n}]", self)
 
-
-def check_compact(scenario: Scenario) -> None:
-    """Whether every packet of the run fits the compact format's ranges (uuvsim.compact)."""
-    c = scenario.controller
-    if max(c.nu_max) > compact.NU_LIMIT:
-        raise ScenarioError(f"controller.nu_max: the compact packet carries |nu| up to "
-                            f"{compact.NU_LIMIT:g}, got {max(c.nu_max)}")
-    for where, value in (("controller.h_max", c.h_max),
-                         ("leader.broadcast_every", scenario.leader.broadcast_every)):
-        if value > compact.INTERVAL_LIMIT:
-            raise ScenarioError(f"{where}: the compact packet carries intervals up to "
-                                f"{compact.INTERVAL_LIMIT}, got {value}")
-    if max(scenario.follower_ids) > 255:
-        raise ScenarioError("fleet.followers: the compact packet carries ids up to 255")
