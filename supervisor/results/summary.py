@@ -37,6 +37,10 @@ PAPER_TABLE1_BROADCASTS = (1674, 1638, 1650, 1623, 1642, 1645)
 
 
 class SummaryBuilder:
+    """A run's figures as its steps, telemetry, faults and membership events come in (from the
+    in-process runner or the supervisor's collector); :meth:`summary` types them as a Summary,
+    :meth:`build` gives summary.json's contents."""
+
     def __init__(self, scenario: Scenario, mode: str):
         self.scenario = scenario
         self.mode = mode
@@ -156,50 +160,54 @@ class SummaryBuilder:
             self._inner_ms.append(float(solve_ms[1]))
 
     def build(self, wall_time_s: float) -> dict:
+        """summary.json's contents: :meth:`summary`'s, as the file has them."""
+        return self.summary(wall_time_s).to_dict()
+
+    def summary(self, wall_time_s: float) -> Summary:
+        """The run's typed summary, from what was added and the run's wall time (s)."""
         sim_time = self.steps * self.scenario.dt_s
         followers = {}
         for i in self.ids:
             n = self._n[i]
-            followers[str(i)] = {
-                "broadcasts": self.broadcasts[i],
-                "max_error_after_30s_m": self._max[i] if n else None,
-                "rms_error_after_30s_m": math.sqrt(self._sq[i] / n) if n else None,
-                "max_eta_error_after_30s": self._eta_max[i] if n else None,
-                "rms_eta_error_after_30s": math.sqrt(self._eta_sq[i] / n) if n else None,
-                "settle_time_s": round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6),
-                "final_error_m": self._final[i],
-                "solver_fallbacks": self.fallbacks[i],
-                "outer_budget_hits": self.budget_hits[i],
-                "clamped_commands": self.clamped_commands[i],
-                "rejected_packets": self.rejected_packets[i],
-                "lost_link_steps": self.lost_link_steps[i],
-                "restarts": self.restarts[i],
-                "deadline_misses": self.deadline_misses[i],
-                "silent_steps": self.silent_steps[i],
-                "membership": sorted(self.membership[i], key=lambda e: (e["step"],
-                                                                         e["event"] != "left")),
-            }
-        return {
-            "schema": SCHEMA,
-            "scenario": self.scenario.name,
-            "seed": self.scenario.seed,
-            "mode": self.mode,
-            "steps": self.steps,
-            "dt_s": self.scenario.dt_s,
-            "wall_time_s": round(wall_time_s, 3),
-            "realtime_factor": round(sim_time / wall_time_s, 3) if wall_time_s > 0 else None,
-            "followers": followers,
-            "channel": dict(self.channel),
-            "rejected_messages": {"total": sum(self.rejected.values()), **self.rejected},
-            "foreign_sessions": self.foreign_sessions,
-            "faults": sorted(self.faults, key=lambda f: f["step"]),
-            "ocean": self._ocean(),
-            "solve_ms": {"outer_per_trigger": _stats(self._outer_ms),
-                         "inner_per_step": _stats(self._inner_ms)},
-            "cpu_s": {k: round(v, 3) for k, v in sorted(self.cpu_s.items())},
-            "trajectory_sha256": self._hash.hexdigest(),
-        }
-
+            followers[i] = FollowerSummary(
+                broadcasts=self.broadcasts[i],
+                max_error_after_30s_m=self._max[i] if n else None,
+                rms_error_after_30s_m=math.sqrt(self._sq[i] / n) if n else None,
+                max_eta_error_after_30s=self._eta_max[i] if n else None,
+                rms_eta_error_after_30s=math.sqrt(self._eta_sq[i] / n) if n else None,
+                settle_time_s=round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6),
+                final_error_m=self._final[i],
+                solver_fallbacks=self.fallbacks[i],
+                outer_budget_hits=self.budget_hits[i],
+                clamped_commands=self.clamped_commands[i],
+                rejected_packets=self.rejected_packets[i],
+                lost_link_steps=self.lost_link_steps[i],
+                restarts=self.restarts[i],
+                deadline_misses=self.deadline_misses[i],
+                silent_steps=self.silent_steps[i],
+                membership=tuple(sorted(self.membership[i],
+                                        key=lambda e: (e["step"], e["event"] != "left"))),
+            )
+        return Summary(
+            schema=SCHEMA,
+            scenario=self.scenario.name,
+            seed=self.scenario.seed,
+            mode=self.mode,
+            steps=self.steps,
+            dt_s=self.scenario.dt_s,
+            wall_time_s=round(wall_time_s, 3),
+            realtime_factor=round(sim_time / wall_time_s, 3) if wall_time_s > 0 else None,
+            followers=followers,
+            channel=dict(self.channel),
+            rejected_messages={"total": sum(self.rejected.values()), **self.rejected},
+            foreign_sessions=self.foreign_sessions,
+            faults=tuple(sorted(self.faults, key=lambda f: f["step"])),
+            ocean=self._ocean(),
+            solve_ms={"outer_per_trigger": _stats(self._outer_ms),
+                      "inner_per_step": _stats(self._inner_ms)},
+            cpu_s={k: round(v, 3) for k, v in sorted(self.cpu_s.items())},
+            trajectory_sha256=self._hash.hexdigest(),
+        )
 
     def _ocean(self) -> dict:
         """The current components and the speed (m/s) each follower felt, mean and max."""
