@@ -100,16 +100,14 @@ class FleetPlant:
             return (0.0, 0.0, 0.0)
         return self.current.velocity(self.plants[i].state[model.POSITION], t)
 
-    def disturbance(self, p: Plant, t: float, state) -> list[float]:
-        """The external body force on plant ``p`` at time t (s) (N, N m; five floats), for a
-        state of floats or an array. Eq. 42 is evaluated at the body velocity saturated at
-        DISTURBANCE_NU_LIMIT times nu_max (on floats: the RK4 stages call it 16 times a step,
-        and numpy's clip on a 5-vector costs more than the formula)."""
+    def disturbance(self, p: Plant, t0: float):
+        """The external body force on plant ``p`` over a step from t0 (s), as rk4_step calls
+        it: ``force(t, x)`` (N, N m; five floats) at time t0 + t of the state x (floats or an
+        array). Eq. 42 is evaluated at the body velocity saturated at DISTURBANCE_NU_LIMIT times
+        nu_max."""
         if self.scenario.plant.disturbance == "eq42":
-            nu = [min(max(float(x), -lim), lim)
-                  for x, lim in zip(state[model.DOF:], self.nu_limit, strict=True)]
-            return model.disturbance_eq42(t, nu, p.params)
-        return [0.0] * model.DOF
+            return model.eq42_force(p.params, self.nu_limit, t0)
+        return lambda _t, _x: [0.0] * model.DOF
 
     def step(self, k: int, commands: dict[int, np.ndarray | None]) -> None:
         """Integrates every plant over [kT, (k+1)T] under its command (None: silent)."""
@@ -132,7 +130,8 @@ class FleetPlant:
         tau = np.clip(asked, -self.tau_max, self.tau_max)
         p.clamped = bool(np.any(tau != asked))
         nu = p.state[model.DOF:]
-        force0 = self.disturbance(p, t0, p.state)
+        force = self.disturbance(p, t0)
+        force0 = force(0.0, p.state)
         current = None if self.current is None else self.current.in_plant(t0)
         if current is None:
             true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
@@ -142,5 +141,5 @@ class FleetPlant:
         nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
         p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
         p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
-                                 lambda t, x, p=p: self.disturbance(p, t0 + t, x), current)
+                                 force, current)
         p.tau = tau

@@ -116,3 +116,28 @@ def test_disturbance_eq42_is_an_acceleration():
     assert force[0] == pytest.approx(params.mass[0] * 0.25)       # 0.25 u^3 + 0.25 sin 0
     assert force[1] == pytest.approx(params.mass[1] * 0.2)        # 0.2 cos 0
     assert force[3] == force[4] == 0.0
+
+
+state10 = st.lists(st.floats(-1.2, 1.2, allow_nan=False), min_size=10, max_size=10)
+
+
+@given(state10, vec5, st.one_of(st.none(), vec5))
+def test_the_written_out_still_water_derivative_is_the_model_s_bit_for_bit(x, tau, tau_d):
+    # the plant's RK4 stages run on it: any difference would change every trajectory hash
+    params = model.perturbed(model.NOMINAL, 0.1, np.random.default_rng(3))
+    tau_d = None if tau_d is None else tau_d.tolist()
+    assert (model._still_water(x, tau.tolist(), params, tau_d)
+            == model.derivative(x, tau.tolist(), params, tau_d))
+
+
+@given(st.floats(0.0, 2000.0), state10)
+def test_eq42_force_saturates_the_velocity_and_is_the_formula_of_eq42(t, x):
+    params = model.NOMINAL
+    limit = (0.5, 0.4, 0.3)
+    force = model.eq42_force(params, limit, 10.0)(t, x)
+    u, v, w = (min(max(x[5 + k], -limit[k]), limit[k]) for k in range(3))
+    s = 0.05 * (10.0 + t)
+    expected = [params.mass[0] * (0.25 * u**3 + 0.25 * math.sin(s)),
+                params.mass[1] * (0.3 * v**3 + 0.2 * math.cos(s)),
+                params.mass[2] * (0.15 * w**3 + 0.1 * math.sin(s + math.pi / 4.0)), 0.0, 0.0]
+    assert force == expected

@@ -268,9 +268,11 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
     or a callable ``tau_d(t, state) -> array`` of time since the start of the step (s), called
     with the state as a list of floats. ``current``: see :func:`derivative`, with t since the
     start of the step; it is sampled at every stage. The stages run on Python floats: with
-    numpy's call overhead on 10-vectors they cost twice as much.
+    numpy's call overhead on 10-vectors they cost twice as much; in still water on
+    :func:`_still_water`, the derivative written out.
     """
     h = dt / substeps
+    half, sixth = 0.5 * h, h / 6.0
     x = _floats(state)
     tau = _floats(tau)
     if callable(tau_d):
@@ -281,18 +283,48 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
 
         def force(_t, _y):
             return constant
-    idx = range(2 * DOF)
+    if current is None:
+        def rate(t, y):
+            return _still_water(y, tau, params, force(t, y))
+    else:
+        def rate(t, y):
+            return derivative(y, tau, params, force(t, y), current, t)
     for n in range(substeps):
         t = n * h
-        k1 = derivative(x, tau, params, force(t, x), current, t)
-        x2 = [x[i] + 0.5 * h * k1[i] for i in idx]
-        k2 = derivative(x2, tau, params, force(t + 0.5 * h, x2), current, t + 0.5 * h)
-        x3 = [x[i] + 0.5 * h * k2[i] for i in idx]
-        k3 = derivative(x3, tau, params, force(t + 0.5 * h, x3), current, t + 0.5 * h)
-        x4 = [x[i] + h * k3[i] for i in idx]
-        k4 = derivative(x4, tau, params, force(t + h, x4), current, t + h)
-        x = [x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in idx]
+        k1 = rate(t, x)
+        k2 = rate(t + 0.5 * h, [a + half * b for a, b in zip(x, k1, strict=True)])
+        k3 = rate(t + 0.5 * h, [a + half * b for a, b in zip(x, k2, strict=True)])
+        k4 = rate(t + h, [a + h * b for a, b in zip(x, k3, strict=True)])
+        x = [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+             for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
     return np.array(x)
+
+
+def _still_water(x, tau, params: VehicleParams, tau_d) -> list:
+    """:func:`derivative` in still water on a list of 10 floats: :func:`kinematics` and
+    :func:`kinetics` written out for the plant's RK4 stages, the same operations in the same
+    order, so bit for bit the same (tests/test_model.py holds them to it)."""
+    ct, st = math.cos(x[THETA]), math.sin(x[THETA])
+    cp, sp = math.cos(x[PSI]), math.sin(x[PSI])
+    u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
+    m11, m22, m33, m55, m66 = params.mass
+    (l1, l2, l3, l4, l5), (d1, d2, d3, d4, d5) = params.linear_damping, params.quadratic_damping
+    fabs = math.fabs
+    t1, t2, t3, t4, t5 = tau if tau_d is None else (
+        tau[0] + tau_d[0], tau[1] + tau_d[1], tau[2] + tau_d[2], tau[3] + tau_d[3],
+        tau[4] + tau_d[4])
+    return [
+        ct * cp * u - sp * v + st * cp * w,
+        ct * sp * u + cp * v + st * sp * w,
+        -st * u + ct * w,
+        q,
+        r / ct,
+        (t1 - ((m33 * w * q - m22 * v * r) + (l1 + d1 * fabs(u)) * u)) / m11,
+        (t2 - ((m11 * u * r) + (l2 + d2 * fabs(v)) * v)) / m22,
+        (t3 - ((-m11 * u * q) + (l3 + d3 * fabs(w)) * w)) / m33,
+        (t4 - ((-m33 * w * u + m11 * u * w) + (l4 + d4 * fabs(q)) * q)) / m55,
+        (t5 - ((m22 * v * u - m11 * u * v) + (l5 + d5 * fabs(r)) * r)) / m66,
+    ]
 
 
 def euler_eta(eta, nu, dt: float, xp: ModuleType = math) -> list:
@@ -338,20 +370,33 @@ def kinetic_energy(nu: np.ndarray, params: VehicleParams) -> float:
     return 0.5 * float(np.dot(np.asarray(params.mass) * nu, nu))
 
 
-def disturbance_eq42(t: float, nu, params: VehicleParams) -> list[float]:
-    """The bounded disturbance of paper eq. 42 as a body-frame force (N, N m: five floats).
+def eq42_force(params: VehicleParams, nu_limit, t0: float = 0.0):
+    """The bounded disturbance of paper eq. 42 as a body-frame force: ``force(t, x)`` (N, N m:
+    five floats) at time t0 + t (s) for the state x = [eta; nu], with u, v, w saturated at
+    ``nu_limit`` (m/s; its first three entries), as rk4_step calls it.
 
     The paper gives d_i(t) without units. We read it as an acceleration (m/s^2) acting on surge,
     sway and heave, and apply the force M_true d_i. Read as a force in newtons it would be about
     0.4 % of the drag at cruise speed and test nothing; read as a velocity increment per step it
     would need ~270 N of the 350 N available. As an acceleration it needs ~55 N, the same order as
-    the drag at 0.5 m/s: a real test of the observer and the auxiliary law.
+    the drag at 0.5 m/s: a real test of the observer and the auxiliary law. Written out on floats
+    (the plant's RK4 stages call it 16 times a step).
     """
-    u, v, w = nu[U], nu[V], nu[W]
-    accel = (
-        0.25 * u**3 + 0.25 * math.sin(0.05 * t),
-        0.3 * v**3 + 0.2 * math.cos(0.05 * t),
-        0.15 * w**3 + 0.1 * math.sin(0.05 * t + math.pi / 4.0),
-    )
-    m = params.mass
-    return [m[0] * accel[0], m[1] * accel[1], m[2] * accel[2], 0.0, 0.0]
+    l_u, l_v, l_w = nu_limit[U], nu_limit[V], nu_limit[W]
+    m0, m1, m2 = params.mass[U], params.mass[V], params.mass[W]
+    sin, cos, quarter_pi = math.sin, math.cos, math.pi / 4.0
+
+    def force(t, x):
+        t = t0 + t
+        u = min(max(float(x[DOF + U]), -l_u), l_u)
+        v = min(max(float(x[DOF + V]), -l_v), l_v)
+        w = min(max(float(x[DOF + W]), -l_w), l_w)
+        return [m0 * (0.25 * u**3 + 0.25 * sin(0.05 * t)),
+                m1 * (0.3 * v**3 + 0.2 * cos(0.05 * t)),
+                m2 * (0.15 * w**3 + 0.1 * sin(0.05 * t + quarter_pi)), 0.0, 0.0]
+    return force
+
+
+def disturbance_eq42(t: float, nu, params: VehicleParams) -> list[float]:
+    """:func:`eq42_force` at time t (s) and body velocity nu, unsaturated."""
+    return eq42_force(params, (math.inf,) * 3)(t, [0.0] * DOF + [float(x) for x in nu])
