@@ -174,6 +174,20 @@ def test_the_budget_bounds_a_triggers_iterations(smoke):
         _meets_eq19(sol, nu0, c)
 
 
+def test_past_the_budget_stop_ends_the_search_within_the_budget(smoke):
+    # controller.outer_past_budget = "stop": the same transient trigger solves H = 1 and
+    # H_max on the budget and no variant after it
+    c = dataclasses.replace(smoke.controller, outer_past_budget="stop")
+    offset = np.asarray(smoke.follower(1).offset)
+    gn = outer.OuterNmpc(c, smoke.dt_s, offset, [np.zeros(5)])
+    eta0, nu0, ref, nb = _case(smoke, offset, 2.0, 0.2)
+    x0 = gn.initial_guess(eta0, nu0, np.tile(nu0, (c.horizon, 1)))
+    out = gn.solve_all(eta0, nu0, ref, [nb], x0)
+    assert set(out) == {1, c.h_max}
+    assert gn.last_trigger_iterations == c.outer_budget
+    assert outer.choose_interval({h: s.cost for h, s in out.items()}, 1e-5, 0.0) in out
+
+
 @pytest.mark.slow
 def test_gauss_newton_and_ipopt_fly_the_same_closed_loop(smoke):
     # 30 s of smoke: the transient, where Gauss-Newton's iterations run out and it flies its

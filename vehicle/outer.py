@@ -308,7 +308,9 @@ class OuterNmpc:
 
         Gauss-Newton spends at most ``controller.outer_budget`` iterations on the whole trigger
         (each variant at most ``outer_iterations``, and at least one): a variant that finds the
-        budget spent takes one iteration from its feasible start (see :meth:`solve`).
+        budget spent takes one iteration from its feasible start (see :meth:`solve`), or, with
+        ``controller.outer_past_budget = "stop"``, the search ends there (H = 1 is always
+        solved).
 
         ``ref``: eta_0(s), s = 0..N, shape (N+1, 5); ``neighbours``: per slot the neighbour's
         eta_j(s), s = 0..N, or None when no fresh prediction is at hand (its term is dropped);
@@ -323,6 +325,8 @@ class OuterNmpc:
             left -= self.last_iterations
             self.last_trigger_iterations += self.last_iterations
             if h == 1 and not out[1].ok:
+                break
+            if left <= 0 and self._gn is not None and self.config.outer_past_budget == "stop":
                 break
             if h > 1 and accept is not None and accept({k: v.cost for k, v in out.items()}):
                 break

@@ -147,6 +147,11 @@ class ControllerConfig:
     #: (vehicle.outer, counted as outer_budget_hits): the work of a trigger is bounded.
     outer_iterations: int = 4
     outer_budget: int = 8
+    #: What the variants left when the budget is spent get: "one-iteration" each, from their
+    #: feasible start (a trigger then takes at most outer_budget + H_max - 2 iterations), or
+    #: "stop": they are not solved, and rule (20) chooses among the variants solved (at most
+    #: outer_budget iterations). docs/results.md, "Speed", has both measured.
+    outer_past_budget: Literal["one-iteration", "stop"] = "one-iteration"
     #: What a follower steers by once it holds no fresh prediction of the leader or of any
     #: neighbour (issue 24; vehicle.controller.leader_reference): "extrapolate" rolls the last
     #: one on in a straight line for as long as it hears nothing; "hold" holds its last
