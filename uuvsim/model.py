@@ -347,7 +347,7 @@ def linearised_nu(nu0: np.ndarray, params: VehicleParams, dt: float):
     """
     nu0 = np.asarray(nu0, dtype=float)
     m11, m22, m33, _, _ = params.mass
-    u, v, w, q, r = nu0
+    u, v, w, q, r = nu_list = nu0.tolist()
     jac = np.array([
         [0.0, -m22 * r, m33 * q, m33 * w, -m22 * v],
         [m11 * r, 0.0, 0.0, 0.0, m11 * u],
@@ -355,13 +355,14 @@ def linearised_nu(nu0: np.ndarray, params: VehicleParams, dt: float):
         [-m33 * w + m11 * w, 0.0, -m33 * u + m11 * u, 0.0, 0.0],
         [m22 * v - m11 * v, m22 * u - m11 * u, 0.0, 0.0, 0.0],
     ])
-    lin = np.asarray(params.linear_damping)
-    quad = np.asarray(params.quadratic_damping)
-    jac += np.diag(lin + 2.0 * quad * np.abs(nu0))
+    # the damping's diagonal, on floats as numpy would compute it (lin + (2 quad) |nu|)
+    diagonal = range(DOF)
+    jac[diagonal, diagonal] += [lin + 2.0 * quad * abs(x) for lin, quad, x in zip(
+        params.linear_damping, params.quadratic_damping, nu_list, strict=True)]
     minv = 1.0 / np.asarray(params.mass)
     a = np.eye(DOF) - dt * minv[:, None] * jac
     b = dt * np.diag(minv)
-    c = np.array(euler_nu(nu0, np.zeros(DOF), params, dt)) - a @ nu0
+    c = np.array(euler_nu(nu_list, (0.0,) * DOF, params, dt)) - a @ nu0
     return a, b, c
 
 

@@ -86,10 +86,14 @@ class InnerRmpc:
         self._r = np.tile(np.asarray(config.r2) * self._tau_scale**2, n)
         self._nu_max = np.tile(np.asarray(config.nu_max), n)
         self._sense = np.zeros(2 * n * dof, dtype=np.int32)  # all inequalities
+        # Block (s, m) of Gamma is A^(s-m) B below the diagonal, 0 above (s - m < 0): Gamma is
+        # one gather from [A^0 B, ..., A^(N-1) B, 0], by the flat index of each of its entries.
         s, m = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        # Block (s, m) of Gamma is A^(s-m) B below the diagonal, 0 above (s - m < 0).
-        self._lag_index = np.clip(s - m, 0, n - 1)
-        self._lag_mask = (s - m >= 0)[:, :, None, None]
+        lag = np.where(s >= m, s - m, n)                 # n: the zero block
+        row, col = np.meshgrid(np.arange(dof), np.arange(dof), indexing="ij")
+        self._gamma_index = ((lag[:, None, :, None] * dof + row[None, :, None, :]) * dof
+                             + col[None, :, None, :]).reshape(n * dof, n * dof)
+        self._ab = np.zeros((n + 1, dof, dof))
         self._r_diag = np.diag(self._r)
         self._tau_max = np.tile(np.asarray(config.tau_max, dtype=float), n)
         #: Q2 on nu(1..N-1) and P2 on nu(N); Q2' per neighbour (eq. 21).
@@ -112,9 +116,9 @@ class InnerRmpc:
         powers[0] = np.eye(dof)
         for k in range(n):
             powers[k + 1] = a @ powers[k]
-        ab = powers[:n] @ b                               # A^k B, k = 0..N-1
-        gamma = (ab[self._lag_index] * self._lag_mask).transpose(0, 2, 1, 3).reshape(
-            n * dof, n * dof)
+        ab = self._ab
+        np.matmul(powers[:n], b, out=ab[:n])              # A^k B, k = 0..N-1; ab[N] = 0
+        gamma = ab.ravel()[self._gamma_index]
         free = (powers[1:] @ np.asarray(nu_bar, dtype=float)
                 + np.cumsum(powers[:n] @ aff, axis=0)).ravel()
         # Weights and targets per predicted nu(s+1), s = 0..N-1 (the last one is terminal).
