@@ -16,7 +16,8 @@ writes into ``--out``:
   broadcasts per follower, the max and RMS error after 30 s, the settle time, the channel's
   shares of copies delivered / lost / collided / half-duplex / late / superseded, its mean and
   max delay, mean packet bytes and the compact frame's rebuilt error, the offered load and
-  airtime use of the medium, the followers' lost-link steps, wall time);
+  airtime use of the medium, the followers' lost-link steps, their outer budget hits, the
+  outer solve per trigger (median, p95, max: ms), wall time);
 - ``pareto.png`` / ``.svg``: broadcasts against the max error, the non-dominated cases joined,
   with the paper's Table 1 point marked when the runs are as long as Simulation 2's, and with
   the acoustic model ``airtime.png`` / ``.svg``: the medium's airtime use against the max
@@ -148,6 +149,8 @@ def row(record: dict) -> dict:
         "settle_time_s": max(v["settle_time_s"] for v in f.values()),
         "solver_fallbacks": sum(v["solver_fallbacks"] for v in f.values()),
         "lost_link_steps": sum(v.get("lost_link_steps", 0) for v in f.values()),
+        "outer_budget_hits": sum(v.get("outer_budget_hits", 0) for v in f.values()),
+        **_solve_columns(s.get("solve_ms") or {}),
         **_channel_columns(s["channel"]),
         "wall_s": record["wall_s"], "trajectory_sha256": s["trajectory_sha256"],
     }
@@ -158,6 +161,13 @@ CHANNEL_SHARES = ("delivered", "lost", "collided", "half_duplex", "late", "super
 #: ... and those copied as they are (None in a case recorded before they existed).
 CHANNEL_VALUES = ("mean_delay_steps", "max_delay_steps", "mean_packet_bytes",
                   "max_rebuilt_error_m", "offered_load", "airtime_use")
+
+
+def _solve_columns(solve_ms: dict) -> dict:
+    """The outer solve per trigger (ms: median, p95, max; None without triggers): the
+    machine's, like wall_s."""
+    outer = solve_ms.get("outer_per_trigger") or {}
+    return {f"outer_{k}_ms": outer.get(k) for k in ("median", "p95", "max")}
 
 
 def _channel_columns(ch: dict) -> dict:
