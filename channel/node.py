@@ -25,7 +25,9 @@ def run(args, scenario: Scenario, log) -> int:
     senders = (LEADER_ID, *ids)
     mailbox = bus.Mailbox()
     live = node.Liveness(mailbox)
-    members = node.Membership(live, ids, args.start_step)
+    #: The newest step of the ocean's clock heard (the channel's current step).
+    clock = {"step": args.start_step - 1}
+    members = node.Membership(live, ids, args.start_step, now=lambda: clock["step"])
     stop = node.Stopper(args.supervisor_pid)
     window = node.StepWindow(scenario, args.start_step)
 
@@ -41,7 +43,6 @@ def run(args, scenario: Scenario, log) -> int:
             log.info("vehicle %d joins at step %d", c.target, c.value)
 
     with node.connect(args, ROLE, 0, log) as b:
-        clock = {"step": -1}
 
         def on_tx(m, j) -> str | None:
             # The first broadcast of a sender and step wins. No rule against one stamped ahead

@@ -69,8 +69,8 @@ class Ocean:
         self.done: set[int] = set()
         #: Each vehicle's newest step with a valid command.
         self.last_command: dict[int, int] = {}
-        self.members = node.Membership(self.live, self.ids, args.start_step, self.announce_left,
-                                       now=lambda: self.step_now)
+        self.members = node.Membership(self.live, self.ids, args.start_step,
+                                       now=lambda: self.step_now, on_left=self.announce_left)
         self.b: bus.Bus | None = None
 
     # --- the bus's callbacks ------------------------------------------------------------------

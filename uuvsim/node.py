@@ -234,15 +234,16 @@ class Membership:
     Every vehicle of the scenario is a member from the first step. One whose process exits
     leaves (after the grace period for its last messages); one that misses a deadline is
     dropped (:meth:`drop`); one that (re)starts, or comes back, takes part again only from the
-    step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`). ``on_left`` is
-    told of every departure (a membership.Change), stamped with the step ``now()`` gives.
+    step it was given when it asked to join (:data:`uuvsim.topics.JOIN_QUERY`). Every departure
+    is a membership.Change stamped with the step ``now()`` gives (the process's current step),
+    and ``on_left`` is told of it.
     """
 
-    def __init__(self, live: Liveness, ids, start_step: int, on_left=None, now=None):
+    def __init__(self, live: Liveness, ids, start_step: int, now, on_left=None):
         self.live = live
         self.members = membership.Members(ids, start_step)
         self.on_left = on_left
-        self.now = now if now is not None else (lambda: start_step)
+        self.now = now
         live.on_death = self._on_death
 
     @property

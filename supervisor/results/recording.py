@@ -46,6 +46,7 @@ from ocean.plant import current_field
 from supervisor.results.colours import LEADER as LEADER_COLOUR
 from supervisor.results.colours import colour
 from uuvsim import codec
+from uuvsim.membership import LEFT
 from uuvsim.model import ETA_NAMES, NU_NAMES, POSITION, TAU_NAMES, rotation
 from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
@@ -243,7 +244,7 @@ class Recorder:
                 for f in summary.get("faults", [])]
         for i, f in summary["followers"].items():
             rows += [(e["step"], f"UUV{i} {e['event']}: {e['cause']}",
-                      "WARN" if e["event"] == "left" else "INFO")
+                      "WARN" if e["event"] == LEFT else "INFO")
                      for e in f.get("membership", [])]
         for step, text, level in sorted(rows):
             self.rec.set_time("step", sequence=step)

@@ -22,7 +22,7 @@ import numpy as np
 from uuvsim import model
 from uuvsim.codec import OUTCOME_FIELDS, OUTCOMES, REJECT_CAUSES, ChannelTotals
 from uuvsim.files import write_json
-from uuvsim.membership import Change
+from uuvsim.membership import LEFT, Change
 from uuvsim.scenario import Scenario
 
 SCHEMA = 1
@@ -186,7 +186,7 @@ class SummaryBuilder:
                 deadline_misses=self.deadline_misses[i],
                 silent_steps=self.silent_steps[i],
                 membership=tuple(sorted(self.membership[i],
-                                        key=lambda e: (e["step"], e["event"] != "left"))),
+                                        key=lambda e: (e["step"], e["event"] != LEFT))),
             )
         return Summary(
             schema=SCHEMA,
