@@ -82,7 +82,7 @@ def test_the_compact_frame_leaves_the_formation_as_it_was(tmp_path):
     assert exact["trajectory_sha256"] != compact["trajectory_sha256"]   # it did change packets
     for i, f in exact["followers"].items():
         g = compact["followers"][i]
-        settled = f["settle_time_s"] < 30.0
+        settled = f["settle_time_s"] is not None and f["settle_time_s"] < 30.0
         for key in ("max_error_after_30s_m", "rms_error_after_30s_m"):
             bound = 2e-3 if settled else 0.05 * f[key]
             assert abs(f[key] - g[key]) <= bound, (i, key, f[key], g[key])

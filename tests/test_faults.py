@@ -131,6 +131,7 @@ def test_kill_9_and_restart(tmp_path, supervisors):
     # long that was): after a transient it closes in at REJOIN_CLOSING_M_S or faster.
     rejoined = steps[int(np.argmax(gaps)) + 1]
     drifted_m = _recorded(reader, "/plots/error/uuv2")[rejoined]
+    assert f["2"]["settle_time_s"] is not None, f"UUV2 did not settle again: {f['2']}"
     reconverged_s = f["2"]["settle_time_s"] - rejoined * s["dt_s"]
     assert reconverged_s < REJOIN_TRANSIENT_S + drifted_m / REJOIN_CLOSING_M_S, (
         f"{drifted_m:.1f} m off at step {rejoined}, settled {reconverged_s:.1f} s later")

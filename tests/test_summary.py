@@ -62,3 +62,11 @@ def test_the_first_table_leads_with_what_happened(smoke):
     assert lines[0] == ("formation: not settled after 40.0 s: UUV3 (0.50 m off); the others "
                         "within 0.1 m")
     assert lines[2].endswith("not yet")
+
+
+def test_a_follower_that_has_not_settled_has_no_settle_time(smoke):
+    # UUV3 is still 0.5 m off at the end: no settle time (not the run's end, which would read
+    # as "settled at the last step"); the others settled at step 100 (20 s)
+    f = _run(smoke, {**dict.fromkeys(smoke.follower_ids, 0.02), 3: 0.5})["followers"]
+    assert f["3"]["settle_time_s"] is None
+    assert f["1"]["settle_time_s"] == f["2"]["settle_time_s"] == pytest.approx(20.0)

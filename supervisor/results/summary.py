@@ -175,7 +175,8 @@ class SummaryBuilder:
                 rms_error_after_30s_m=math.sqrt(self._sq[i] / n) if n else None,
                 max_eta_error_after_30s=self._eta_max[i] if n else None,
                 rms_eta_error_after_30s=math.sqrt(self._eta_sq[i] / n) if n else None,
-                settle_time_s=round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6),
+                settle_time_s=(round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6)
+                               if self._final[i] < SETTLED_BELOW_M else None),
                 final_error_m=self._final[i],
                 solver_fallbacks=self.fallbacks[i],
                 outer_budget_hits=self.budget_hits[i],
@@ -281,7 +282,9 @@ class FollowerSummary:
     rms_error_after_30s_m: float | None
     max_eta_error_after_30s: float | None
     rms_eta_error_after_30s: float | None
-    settle_time_s: float
+    #: From when on (s) the follower's error stayed below SETTLED_BELOW_M to the end of the run;
+    #: None where it had not settled (its error at the end was SETTLED_BELOW_M or more).
+    settle_time_s: float | None
     final_error_m: float | None
     solver_fallbacks: int = 0
     outer_budget_hits: int = 0

@@ -137,6 +137,7 @@ def row(record: dict) -> dict:
     broadcasts = {f"broadcasts_uuv{i}": v["broadcasts"] for i, v in f.items()}
     maxes = [v["max_error_after_30s_m"] for v in f.values()]
     rms = [v["rms_error_after_30s_m"] for v in f.values()]
+    settles = [v["settle_time_s"] for v in f.values()]
     counts = list(broadcasts.values())
     return {
         "case": record["id"], "scenario": record["scenario_name"],
@@ -146,7 +147,7 @@ def row(record: dict) -> dict:
         "broadcasts_max": max(counts), **broadcasts,
         "max_error_m": None if None in maxes else max(maxes),
         "rms_error_m": None if None in rms else math.sqrt(sum(r * r for r in rms) / len(rms)),
-        "settle_time_s": max(v["settle_time_s"] for v in f.values()),
+        "settle_time_s": None if None in settles else max(settles),
         "solver_fallbacks": sum(v["solver_fallbacks"] for v in f.values()),
         "lost_link_steps": sum(v.get("lost_link_steps", 0) for v in f.values()),
         "outer_budget_hits": sum(v.get("outer_budget_hits", 0) for v in f.values()),
@@ -423,7 +424,7 @@ def _text(table: pa.Table, keys: list[str]) -> str:
                       f"{data['broadcasts_mean'][n]:.1f}",
                       summary_mod.cell(data["max_error_m"][n], ".4f"),
                       summary_mod.cell(data["rms_error_m"][n], ".4f"),
-                      f"{data['settle_time_s'][n]:.1f}",
+                      summary_mod.cell(data["settle_time_s"][n], ".1f"),
                       summary_mod.cell(data["delivered_share"][n], ".1%"),
                       summary_mod.cell(data["late_share"][n], ".1%"),
                       summary_mod.cell(data["mean_delay_steps"][n], ".2f"),
