@@ -107,7 +107,7 @@ class DrmpcController:
         self.path = ReferencePath(scenario.leader)
         self.table = NeighbourTable(heard, scenario.channel.t_max, self.n,
                                     max(c.h_max, scenario.leader.broadcast_every), c.nu_max,
-                                    operating_area(scenario, self.path))
+                                    operating_area(scenario))
         a, b, _ = model.linearised_nu(np.zeros(model.DOF), params, self.dt)
         self.kappa = inner.auxiliary_gain(a, b, c)
         self._tau_max = np.asarray(c.tau_max)

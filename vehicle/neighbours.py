@@ -17,6 +17,8 @@ older one means the sender is silent (crashed, hung or out of range).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from uuvsim import model
@@ -28,14 +30,15 @@ from uuvsim.path import ReferencePath
 NU_PLAUSIBLE = 2.0
 
 
-def operating_area(scenario, path: ReferencePath | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+@functools.lru_cache(maxsize=4)
+def operating_area(scenario) -> tuple[np.ndarray, np.ndarray]:
     """The box (NED x, y, z, m: lowest and highest corner) that every honest predicted pose of
     a run lies in: the leader's path and the followers' start box (or start poses), widened by
     how far a vehicle moving at NU_PLAUSIBLE times its speed bound goes in the run and one
-    horizon beyond it (a current up to the speed bound included). ``path``: the scenario's
-    leader path, where the caller has it already."""
-    path = ReferencePath(scenario.leader) if path is None else path
+    horizon beyond it (a current up to the speed bound included). Computed once per scenario
+    and process (it samples the leader's path at every step of the run; the in-process runner
+    builds every controller of the fleet); the corners are read-only."""
+    path = ReferencePath(scenario.leader)
     points = [path.sample(k * scenario.dt_s)[0][:3] for k in range(scenario.steps + 1)]
     fleet = scenario.fleet
     for f in fleet.followers:
@@ -47,7 +50,10 @@ def operating_area(scenario, path: ReferencePath | None = None
     speed = NU_PLAUSIBLE * float(np.linalg.norm(np.asarray(c.nu_max, dtype=float)[:3]))
     reach = speed * (scenario.steps + c.horizon + scenario.channel.t_max) * scenario.dt_s
     points = np.array(points)
-    return points.min(axis=0) - reach, points.max(axis=0) + reach
+    low, high = points.min(axis=0) - reach, points.max(axis=0) + reach
+    low.setflags(write=False)
+    high.setflags(write=False)
+    return low, high
 
 
 def shifted(packet: Packet, step: int, length: int, dt: float,

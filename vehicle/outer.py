@@ -51,6 +51,7 @@ the chain rule. Nothing here imports zenoh or rerun.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -166,7 +167,7 @@ class OuterNmpc:
                                  * (eta - nb[:, s] - (offset - nb_off)))
             nu_s = nu + mask[s] * u
             nu_kin = _first_velocity(nu_s, nu_first, use_first) if s == 0 else nu_s
-            f1 = ca.vertcat(*model.euler_eta(eta, nu_kin, self.dt, ca), nu_s)
+            f1 = ca.vertcat(_euler_eta(self.dt)(eta, nu_kin), nu_s)
             if s == n - 1:
                 slack_move = ca.SX.sym("slack_move")
                 z.append(slack_move)
@@ -234,7 +235,7 @@ class OuterNmpc:
         for s in range(n):
             nu = nu + mask[s] * u[s * dof:(s + 1) * dof]
             nu_kin = _first_velocity(nu, nu_first, use_first) if s == 0 else nu
-            eta = ca.vertcat(*model.euler_eta(eta, nu_kin, self.dt, ca))
+            eta = _euler_eta(self.dt)(eta, nu_kin)
             etas.append(eta)
         problem = sqp.Problem(z, p, r, cost, g, slack, nu_prev, mask, u, ca.vertcat(*etas))
         layout = sqp.Layout(self._idx_u, self._idx_eta, self._idx_nu, self._idx_slack,
@@ -381,6 +382,15 @@ class OuterNmpc:
         self._warm[interval] = (np.asarray(sol["lam_x"]).ravel(),
                                 np.asarray(sol["lam_g"]).ravel())
         return self._solution(interval, np.asarray(sol["x"]).ravel(), float(sol["f"]), eta0)
+
+
+@functools.cache
+def _euler_eta(dt: float) -> ca.Function:
+    """model.euler_eta (f1 of eq. 17) as a CasADi function of (eta, nu), built once per process
+    and step: called on symbols it gives the same expression as writing the formulas out, at a
+    fraction of the cost of building them in Python every stage of every variant."""
+    eta, nu = ca.SX.sym("eta", model.DOF), ca.SX.sym("nu", model.DOF)
+    return ca.Function("euler_eta", [eta, nu], [ca.vertcat(*model.euler_eta(eta, nu, dt, ca))])
 
 
 def _first_velocity(nu0, nu_first, use_first):
