@@ -70,3 +70,9 @@ def test_a_follower_that_has_not_settled_has_no_settle_time(smoke):
     f = _run(smoke, {**dict.fromkeys(smoke.follower_ids, 0.02), 3: 0.5})["followers"]
     assert f["3"]["settle_time_s"] is None
     assert f["1"]["settle_time_s"] == f["2"]["settle_time_s"] == pytest.approx(20.0)
+
+
+def test_a_run_that_ended_before_its_first_step_still_has_a_summary(smoke):
+    # nothing to settle: no settle time, no final error, and the file can still be written
+    f = SummaryBuilder(smoke, "processes").build(0.5)["followers"]
+    assert all(v["settle_time_s"] is None and v["final_error_m"] is None for v in f.values())

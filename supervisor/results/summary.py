@@ -176,7 +176,7 @@ class SummaryBuilder:
                 max_eta_error_after_30s=self._eta_max[i] if n else None,
                 rms_eta_error_after_30s=math.sqrt(self._eta_sq[i] / n) if n else None,
                 settle_time_s=(round((self._last_unsettled[i] + 1) * self.scenario.dt_s, 6)
-                               if self._final[i] < SETTLED_BELOW_M else None),
+                               if ended_settled(self._final[i]) else None),
                 final_error_m=self._final[i],
                 solver_fallbacks=self.fallbacks[i],
                 outer_budget_hits=self.budget_hits[i],
@@ -358,11 +358,16 @@ def cell(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
+def ended_settled(final_error_m: float | None) -> bool:
+    """Whether a follower whose error at the end of the run was ``final_error_m`` (None: it had
+    no step) ended within SETTLED_BELOW_M of its slot."""
+    return final_error_m is not None and final_error_m < SETTLED_BELOW_M
+
+
 def settled(follower: dict) -> bool:
     """Whether a follower of a summary ended within SETTLED_BELOW_M of its slot (it settled, at
     its ``settle_time_s``)."""
-    final = follower["final_error_m"]
-    return final is not None and final < SETTLED_BELOW_M
+    return ended_settled(follower["final_error_m"])
 
 
 def verdict(summary: dict) -> str:
