@@ -36,9 +36,9 @@ def run(args, scenario: Scenario, log) -> int:
 
     def on_control(m, _i) -> None:
         c = m.body
-        if m.role == "supervisor" and c.action == "incarnation":
+        if m.role == "supervisor" and c.action == topics.INCARNATION:
             live.incarnation(c.text, c.target, c.value)
-        if m.role == "ocean" and c.action == "join" and c.target in ids:
+        if m.role == "ocean" and c.action == topics.ANNOUNCE_JOIN and c.target in ids:
             members.join(c.target, c.value, c.text)
             log.info("vehicle %d joins at step %d", c.target, c.value)
 

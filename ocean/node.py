@@ -23,7 +23,8 @@ before publishing that step, until the supervisor says ``done`` on ``control``.
 Membership (lockstep): a vehicle whose process exits leaves at once (its session closes); one
 that is alive but misses the deadline is dropped, and takes part again only when it asks to
 join (a hang shorter than the deadline costs nothing: the clock waits). Every departure and
-every join is announced on ``control`` ("left" / "join", with its cause) for the summary.
+every join is announced on ``control`` (topics.ANNOUNCE_LEFT / ANNOUNCE_JOIN, with its cause)
+for the summary.
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ class Ocean:
         if self.last_command.get(i) == self.scenario.steps - 1:
             return      # it has done its last step: the end of the run, not a departure
         self.b.publish(topics.CONTROL, None, self.step_now, codec.Control(
-            action="left", target=i, value=change.step, text=change.cause))
+            action=topics.ANNOUNCE_LEFT, target=i, value=change.step, text=change.cause))
         self.log.warning("vehicle %d left at step %d (%s)", i, change.step, change.cause)
 
     def on_fault(self, parameters: str) -> bytes:
@@ -107,11 +108,11 @@ class Ocean:
         return json.dumps({"step": step}).encode()
 
     def on_control(self, m, _i) -> None:
-        if m.role == "supervisor" and m.body.action == "done":
+        if m.role == "supervisor" and m.body.action == topics.FAULT_DONE:
             with self.mailbox.cond:
                 self.done.add(m.body.value)
                 self.mailbox.cond.notify_all()
-        elif m.role == "supervisor" and m.body.action == "incarnation":
+        elif m.role == "supervisor" and m.body.action == topics.INCARNATION:
             self.live.incarnation(m.body.text, m.body.target, m.body.value)
 
     def on_hold(self, parameters: str) -> bytes:
@@ -133,7 +134,7 @@ class Ocean:
             self.holds.discard(i)
         change = self.members.join(i, membership.join_step(self.step_now), cause)
         self.b.publish(topics.CONTROL, None, self.step_now, codec.Control(
-            action="join", target=i, value=change.step, text=cause))
+            action=topics.ANNOUNCE_JOIN, target=i, value=change.step, text=cause))
         self.log.info("vehicle %d joins at step %d (%s)", i, change.step, cause)
         return json.dumps({"step": change.step}).encode()
 

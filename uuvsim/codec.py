@@ -285,7 +285,7 @@ class Health:
 
 @dataclass(frozen=True)
 class Control:
-    """supervisor <-> processes: an action and its arguments (e.g. "stop", "join")."""
+    """supervisor <-> processes: an action and its arguments (uuvsim.topics: FAULT_DONE, ...)."""
 
     KIND: typing.ClassVar[str] = "control"
     action: str

@@ -45,6 +45,13 @@ HEALTH = Stream("health", codec.Health, ("ocean", "leader", "channel", "vehicle"
 #: sender's role and id: the router lets each login put only its own, so the role a receiver
 #: acts on is the one the router authenticated, not the one the envelope claims.
 CONTROL = Stream("control", codec.Control, ("supervisor", "ocean"), False, by_sender=True)
+#: The control stream's actions. The supervisor's: FAULT_DONE (the fault it registered for
+#: step ``value`` is carried out: the ocean opens the step) and INCARNATION (vehicle ``target``'s
+#: new process is PID ``value``, of role ``text``). The ocean's membership announcements:
+#: ANNOUNCE_LEFT and ANNOUNCE_JOIN (vehicle ``target`` left at, or takes part from, step
+#: ``value``; the cause in ``text``).
+FAULT_DONE, INCARNATION = "done", "incarnation"
+ANNOUNCE_LEFT, ANNOUNCE_JOIN = "left", "join"
 STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, HEALTH, CONTROL)
 _BY_NAME = {s.name: s for s in STREAMS}
 #: Liveliness tokens: ``uuvf/<run>/alive/<role>/<id>/<incarnation>``.

@@ -99,11 +99,11 @@ class Collector:
 
     def on_control(self, m: codec.Message, _i) -> None:
         c = m.body
-        if m.role != "ocean" or c.action not in ("left", "join"):
+        if m.role != "ocean" or c.action not in (topics.ANNOUNCE_LEFT, topics.ANNOUNCE_JOIN):
             return
         with self.lock:
             self.membership.append(Change(
-                c.value, membership.LEFT if c.action == "left" else membership.JOINED,
+                c.value, membership.LEFT if c.action == topics.ANNOUNCE_LEFT else membership.JOINED,
                 c.target, c.text))
 
     def on_channel(self, m: codec.Message, _i) -> None:

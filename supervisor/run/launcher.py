@@ -128,7 +128,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
             fleet.hold_for_fault = lambda at: _hold_for_fault(b, at)
             fleet.tell_incarnation = lambda role, i, pid: b.publish(
                 topics.CONTROL, None, collector.next_step,
-                codec.Control(action="incarnation", target=i, value=pid, text=role))
+                codec.Control(action=topics.INCARNATION, target=i, value=pid, text=role))
             b.declare_alive()
             if own_credentials is not None:
                 # the router, this session and the fleet have read what they need: a child
@@ -167,7 +167,8 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
                     fleet.paused = False
                 for step in sorted(acted):   # the ocean holds the clock there until now
                     b.publish(topics.CONTROL, None, step,
-                              codec.Control(action="done", target=0, value=step, text=""))
+                              codec.Control(action=topics.FAULT_DONE, target=0, value=step,
+                                            text=""))
                 failed = [c for c in fleet.unexpected_exits() if c.popen.pid not in reported]
                 for c in failed:
                     reported.add(c.popen.pid)
