@@ -65,6 +65,9 @@ class Plant:
     #: Whether the last step's command asked for more than the thrusters give (it was
     #: saturated at tau_max).
     clamped: bool = False
+    #: The RK4 step in still water as one CasADi function (None: a current flows, and the
+    #: step runs on floats through model.rk4_step).
+    still_water_step: model.Rk4Function | None = None
 
 
 class FleetPlant:
@@ -86,8 +89,12 @@ class FleetPlant:
         for i in scenario.follower_ids:
             params = model.perturbed(model.NOMINAL, cfg.perturbation,
                                      seeds.rng(scenario.seed, seeds.PERTURBATION, i))
+            still = None if self.current is not None else model.Rk4Function(
+                params, self.dt, cfg.substeps,
+                self.nu_limit if cfg.disturbance == "eq42" else None)
             self.plants[i] = Plant(i, params, initial_state(scenario, i),
-                                   np.zeros(model.DOF), np.zeros(model.DOF))
+                                   np.zeros(model.DOF), np.zeros(model.DOF),
+                                   still_water_step=still)
 
     def measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(eta, nu) of vehicle i as its sensors report them (exact: no sensor noise)."""
@@ -140,6 +147,9 @@ class FleetPlant:
                                                  force0, current)[model.DOF:])
         nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
         p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
-        p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
-                                 force, current)
+        if p.still_water_step is not None:
+            p.state = p.still_water_step(p.state, tau, t0)
+        else:
+            p.state = model.rk4_step(p.state, tau, p.params, self.dt, cfg.substeps,
+                                     force, current)
         p.tau = tau

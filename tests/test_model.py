@@ -141,3 +141,29 @@ def test_eq42_force_saturates_the_velocity_and_is_the_formula_of_eq42(t, x):
                 params.mass[1] * (0.3 * v**3 + 0.2 * math.cos(s)),
                 params.mass[2] * (0.15 * w**3 + 0.1 * math.sin(s + math.pi / 4.0)), 0.0, 0.0]
     assert force == expected
+
+
+def _bits(a) -> np.ndarray:
+    return np.asarray(a, dtype=float).view(np.int64)
+
+
+_PERTURBED = model.perturbed(model.NOMINAL, 0.15, np.random.default_rng(4))
+_RK4 = {limit: model.Rk4Function(_PERTURBED, 0.2, 4, limit)
+        for limit in (None, (3.0, 1.2, 1.2), (0.5, 0.4, 0.3))}
+
+
+@settings(max_examples=300)
+@given(state10, vec5.map(lambda v: 100.0 * v), st.floats(0.0, 2000.0), st.sampled_from(list(_RK4)),
+       st.booleans())
+def test_the_casadi_rk4_step_is_the_float_one_bit_for_bit(x, tau, t0, limit, at_rest):
+    # the plant steps in still water on it: any difference would change every trajectory hash
+    params = _PERTURBED
+    state = np.array(x)
+    if at_rest:                       # a vehicle at rest with no yaw or pitch command: zeros
+        state[5:] = 0.0
+        tau[3:] = [-0.0, 0.0]
+    force = (model.eq42_force(params, limit, t0) if limit is not None
+             else (lambda _t, _x: [0.0] * model.DOF))        # as the ocean's plant passes it
+    want = model.rk4_step(state, tau, params, 0.2, 4, force)
+    got = _RK4[limit](state, tau, t0)
+    np.testing.assert_array_equal(_bits(got), _bits(want))

@@ -22,6 +22,7 @@ CasADi symbols (the MPC problems), so the plant and the prediction models cannot
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from types import ModuleType
@@ -269,10 +270,9 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
     with the state as a list of floats. ``current``: see :func:`derivative`, with t since the
     start of the step; it is sampled at every stage. The stages run on Python floats: with
     numpy's call overhead on 10-vectors they cost twice as much; in still water on
-    :func:`_still_water`, the derivative written out.
+    :func:`_still_water`, the derivative written out. :func:`rk4_function` is the same step in
+    still water as a CasADi function, bit for bit, ten times faster.
     """
-    h = dt / substeps
-    half, sixth = 0.5 * h, h / 6.0
     x = _floats(state)
     tau = _floats(tau)
     if callable(tau_d):
@@ -289,6 +289,13 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
     else:
         def rate(t, y):
             return derivative(y, tau, params, force(t, y), current, t)
+    return np.array(_rk4(rate, x, dt / substeps, substeps))
+
+
+def _rk4(rate, x: list, h: float, substeps: int) -> list:
+    """``substeps`` classical RK4 steps of length h from x (a list of floats or of CasADi
+    symbols) under ``rate(t, x)``, t since the start (s)."""
+    half, sixth = 0.5 * h, h / 6.0
     for n in range(substeps):
         t = n * h
         k1 = rate(t, x)
@@ -297,19 +304,51 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
         k4 = rate(t + h, [a + h * b for a, b in zip(x, k3, strict=True)])
         x = [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
              for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
-    return np.array(x)
+    return x
 
 
-def _still_water(x, tau, params: VehicleParams, tau_d) -> list:
+class Rk4Function:
+    """:func:`rk4_step` in still water, from t0 (s), as one CasADi function of one vehicle's
+    parameters: ``step(state, tau, t0) -> [eta; nu]``, the same operations in the same order
+    (:mod:`uuvsim.symbolic`). ``nu_limit``: the disturbance of eq. 42 (:func:`eq42_force`
+    with that saturation), or None for none (a zero force, added as the plant adds it)."""
+
+    def __init__(self, params: VehicleParams, dt: float, substeps: int,
+                 nu_limit: tuple[float, float, float] | None):
+        import casadi as ca
+
+        from uuvsim.symbolic import Buffered
+
+        state, tau_s = ca.SX.sym("state", 2 * DOF), ca.SX.sym("tau", DOF)
+        t0, cube, zero = ca.SX.sym("t0"), ca.SX.sym("cube"), ca.SX.sym("zero")
+        tau = [tau_s[k] for k in range(DOF)]
+        if nu_limit is None:
+            def force(_t, _y):
+                return [zero] * DOF
+        else:
+            force = eq42_force(params, nu_limit, t0, ca, cube, zero)
+
+        def rate(t, y):
+            return _still_water(y, tau, params, force(t, y), ca)
+        x = _rk4(rate, [state[k] for k in range(2 * DOF)], dt / substeps, substeps)
+        self._fn = Buffered(ca.Function("plant_rk4", [state, tau_s, t0, cube, zero],
+                                        [ca.vertcat(*x)]))
+
+    def __call__(self, state: np.ndarray, tau: np.ndarray, t0: float) -> np.ndarray:
+        return self._fn(state, tau, t0, 3.0, 0.0)[0].copy()
+
+
+def _still_water(x, tau, params: VehicleParams, tau_d, xp: ModuleType = math) -> list:
     """:func:`derivative` in still water on a list of 10 floats: :func:`kinematics` and
     :func:`kinetics` written out for the plant's RK4 stages, the same operations in the same
-    order, so bit for bit the same (tests/test_model.py holds them to it)."""
-    ct, st = math.cos(x[THETA]), math.sin(x[THETA])
-    cp, sp = math.cos(x[PSI]), math.sin(x[PSI])
+    order, so bit for bit the same (tests/test_model.py holds them to it); with ``xp = casadi``
+    on symbols for :class:`Rk4Function`."""
+    ct, st = xp.cos(x[THETA]), xp.sin(x[THETA])
+    cp, sp = xp.cos(x[PSI]), xp.sin(x[PSI])
     u, v, w, q, r = x[5], x[6], x[7], x[8], x[9]
     m11, m22, m33, m55, m66 = params.mass
     (l1, l2, l3, l4, l5), (d1, d2, d3, d4, d5) = params.linear_damping, params.quadratic_damping
-    fabs = math.fabs
+    fabs = xp.fabs
     t1, t2, t3, t4, t5 = tau if tau_d is None else (
         tau[0] + tau_d[0], tau[1] + tau_d[1], tau[2] + tau_d[2], tau[3] + tau_d[3],
         tau[4] + tau_d[4])
@@ -344,26 +383,35 @@ def linearised_nu(nu0: np.ndarray, params: VehicleParams, dt: float):
 
     A = I - T M^-1 d((C + D) nu)/d nu at nu0, B = T M^-1, c = f2(nu0, 0) - A nu0. The Jacobian
     is analytic: d(C nu)/d nu is computed by differentiating each row of :func:`coriolis_damping`.
+    B is the same array on every call (read-only).
     """
     nu0 = np.asarray(nu0, dtype=float)
     m11, m22, m33, _, _ = params.mass
     u, v, w, q, r = nu_list = nu0.tolist()
+    # the damping's diagonal (lin + (2 quad) |nu|) on C's zero diagonal
+    j1, j2, j3, j4, j5 = (lin + 2.0 * quad * abs(x) for lin, quad, x in zip(
+        params.linear_damping, params.quadratic_damping, nu_list, strict=True))
     jac = np.array([
-        [0.0, -m22 * r, m33 * q, m33 * w, -m22 * v],
-        [m11 * r, 0.0, 0.0, 0.0, m11 * u],
-        [-m11 * q, 0.0, 0.0, -m11 * u, 0.0],
-        [-m33 * w + m11 * w, 0.0, -m33 * u + m11 * u, 0.0, 0.0],
-        [m22 * v - m11 * v, m22 * u - m11 * u, 0.0, 0.0, 0.0],
+        [j1, -m22 * r, m33 * q, m33 * w, -m22 * v],
+        [m11 * r, j2, 0.0, 0.0, m11 * u],
+        [-m11 * q, 0.0, j3, -m11 * u, 0.0],
+        [-m33 * w + m11 * w, 0.0, -m33 * u + m11 * u, j4, 0.0],
+        [m22 * v - m11 * v, m22 * u - m11 * u, 0.0, 0.0, j5],
     ])
-    # the damping's diagonal, on floats as numpy would compute it (lin + (2 quad) |nu|)
-    diagonal = range(DOF)
-    jac[diagonal, diagonal] += [lin + 2.0 * quad * abs(x) for lin, quad, x in zip(
-        params.linear_damping, params.quadratic_damping, nu_list, strict=True)]
-    minv = 1.0 / np.asarray(params.mass)
-    a = np.eye(DOF) - dt * minv[:, None] * jac
-    b = dt * np.diag(minv)
+    eye, scale, b = _linearisation_constants(params, dt)
+    a = eye - scale * jac
     c = np.array(euler_nu(nu_list, (0.0,) * DOF, params, dt)) - a @ nu0
     return a, b, c
+
+
+@functools.lru_cache(maxsize=64)
+def _linearisation_constants(params: VehicleParams, dt: float):
+    """I, T M^-1 as a column and B = T M^-1 of :func:`linearised_nu`, once per vehicle."""
+    minv = 1.0 / np.asarray(params.mass)
+    out = np.eye(DOF), dt * minv[:, None], dt * np.diag(minv)
+    for array in out:
+        array.flags.writeable = False
+    return out
 
 
 def kinetic_energy(nu: np.ndarray, params: VehicleParams) -> float:
@@ -371,7 +419,8 @@ def kinetic_energy(nu: np.ndarray, params: VehicleParams) -> float:
     return 0.5 * float(np.dot(np.asarray(params.mass) * nu, nu))
 
 
-def eq42_force(params: VehicleParams, nu_limit, t0: float = 0.0):
+def eq42_force(params: VehicleParams, nu_limit, t0: float = 0.0, xp: ModuleType = math,
+               cube=3, zero=0.0):
     """The bounded disturbance of paper eq. 42 as a body-frame force: ``force(t, x)`` (N, N m:
     five floats) at time t0 + t (s) for the state x = [eta; nu], with u, v, w saturated at
     ``nu_limit`` (m/s; its first three entries), as rk4_step calls it.
@@ -381,20 +430,26 @@ def eq42_force(params: VehicleParams, nu_limit, t0: float = 0.0):
     0.4 % of the drag at cruise speed and test nothing; read as a velocity increment per step it
     would need ~270 N of the 350 N available. As an acceleration it needs ~55 N, the same order as
     the drag at 0.5 m/s: a real test of the observer and the auxiliary law. Written out on floats
-    (the plant's RK4 stages call it 16 times a step).
+    (the plant's RK4 stages call it 16 times a step). With ``xp = casadi`` on symbols
+    (:class:`Rk4Function`): ``cube`` and ``zero`` are then symbols given 3 and 0, so that CasADi
+    computes pow(u, 3) and adds the zero force as Python does (:mod:`uuvsim.symbolic`).
     """
     l_u, l_v, l_w = nu_limit[U], nu_limit[V], nu_limit[W]
     m0, m1, m2 = params.mass[U], params.mass[V], params.mass[W]
-    sin, cos, quarter_pi = math.sin, math.cos, math.pi / 4.0
+    sin, cos, quarter_pi = xp.sin, xp.cos, math.pi / 4.0
+    if xp is math:
+        def clamp(x, limit):
+            return min(max(float(x), -limit), limit)
+    else:
+        def clamp(x, limit):
+            return xp.fmin(xp.fmax(x, -limit), limit)
 
     def force(t, x):
         t = t0 + t
-        u = min(max(float(x[DOF + U]), -l_u), l_u)
-        v = min(max(float(x[DOF + V]), -l_v), l_v)
-        w = min(max(float(x[DOF + W]), -l_w), l_w)
-        return [m0 * (0.25 * u**3 + 0.25 * sin(0.05 * t)),
-                m1 * (0.3 * v**3 + 0.2 * cos(0.05 * t)),
-                m2 * (0.15 * w**3 + 0.1 * sin(0.05 * t + quarter_pi)), 0.0, 0.0]
+        u, v, w = clamp(x[DOF + U], l_u), clamp(x[DOF + V], l_v), clamp(x[DOF + W], l_w)
+        return [m0 * (0.25 * u**cube + 0.25 * sin(0.05 * t)),
+                m1 * (0.3 * v**cube + 0.2 * cos(0.05 * t)),
+                m2 * (0.15 * w**cube + 0.1 * sin(0.05 * t + quarter_pi)), zero, zero]
     return force
 
 

@@ -16,20 +16,53 @@ Two readings of eq. 13 as printed:
 tau_d = M J^-1 (X_hat - J' nu_hat), which the inner loop cancels.
 
 Discretisation: sampled data (see :meth:`Feso.update`), explicit Euler with ``substeps``
-sub-steps per control period; tau is held.
+sub-steps per control period; tau is held. The sub-steps are one CasADi function per vehicle
+(:func:`substeps_function`), built from the same scalar formulas as on floats.
 """
 
 from __future__ import annotations
 
+import math
+
+import casadi as ca
 import numpy as np
 
 from uuvsim import model
 from uuvsim.scenario import FesoConfig
+from uuvsim.symbolic import Buffered
 
 
 def sig(e: np.ndarray, a: float) -> np.ndarray:
     """sig^a(e) = sign(e) |e|^a, element-wise (paper notation)."""
     return np.sign(e) * np.abs(e) ** a
+
+
+def substeps(eta_h, omega_h, x_h, c_eta, c_omega, c_x, tau, params: model.VehicleParams,
+             h: float, n: int, xp=math) -> tuple[list, list, list]:
+    """The model part of eq. 13 over one period: ``n`` explicit Euler sub-steps of h seconds
+    from (eta_hat, omega_hat, X_hat) under the held thrust tau and the held corrections c_*,
+    on sequences of floats (``xp = math``) or CasADi symbols (``xp = casadi``)."""
+    minv, dofs = [1.0 / m for m in params.mass], range(model.DOF)
+    for _ in range(n):
+        nu_h = model.body_velocity(eta_h, omega_h, xp)
+        h_nu = model.coriolis_damping(nu_h, params, xp)
+        rate = model.kinematics(eta_h, [minv[k] * (tau[k] - h_nu[k]) for k in dofs], xp)
+        eta_h, omega_h, x_h = (
+            [eta_h[k] + h * (omega_h[k] + c_eta[k]) for k in dofs],
+            [omega_h[k] + h * (x_h[k] + rate[k] + c_omega[k]) for k in dofs],
+            [x_h[k] + h * c_x[k] for k in dofs])
+    return eta_h, omega_h, x_h
+
+
+def substeps_function(params: model.VehicleParams, h: float, n: int) -> Buffered:
+    """:func:`substeps` as one CasADi function of (eta_hat, omega_hat, X_hat, c_eta, c_omega,
+    c_x, tau) -> [eta_hat; omega_hat; X_hat], the same operations in the same order as on
+    floats (:mod:`uuvsim.symbolic`; tests/test_feso.py holds them bit for bit)."""
+    names = ("eta_hat", "omega_hat", "x_hat", "c_eta", "c_omega", "c_x", "tau")
+    args = [ca.SX.sym(name, model.DOF) for name in names]
+    out = substeps(*([a[k] for k in range(model.DOF)] for a in args), params, h, n, ca)
+    return Buffered(ca.Function("feso_substeps", args, [ca.vertcat(*out[0], *out[1],
+                                                                     *out[2])]))
 
 
 class Feso:
@@ -42,7 +75,7 @@ class Feso:
         self.a1 = config.a1
         self.a2 = 2.0 * config.a1 - 1.0  # paper eq. 13: a2 = 2 a1 - 1
         self.a3 = 3.0 * config.a1 - 2.0  # a3 = 3 a1 - 2
-        self._minv_list = [1.0 / m for m in params.mass]
+        self._substeps = substeps_function(params, dt / config.substeps, config.substeps)
         self.eta_hat = np.zeros(model.DOF)
         self.omega_hat = np.zeros(model.DOF)
         self.x_hat = np.zeros(model.DOF)
@@ -69,28 +102,16 @@ class Feso:
         vehicle's own motion during the period as a disturbance.
         """
         c = self.config
-        h = self.dt / c.substeps
-        tau = np.asarray(tau, dtype=float)
         e1 = self._e1
         sig1 = sig(e1, self.a1)  # = rho e1, with rho = |e1|^(a1 - 1)
         corr_eta = -c.b1 * (sig1 + e1)
         corr_omega = -c.b2 * (sig(e1, self.a2) + sig1)
         corr_x = -c.b3 * (sig(e1, self.a3) + sig1)
-        # The sub-steps on Python floats (the model's scalar formulas): ten of them per period,
-        # every period, in every vehicle, and numpy's call overhead on 5-vectors dominated.
-        eta_h, omega_h, x_h = (v.tolist() for v in (self.eta_hat, self.omega_hat, self.x_hat))
-        c_eta, c_omega, c_x = corr_eta.tolist(), corr_omega.tolist(), corr_x.tolist()
-        force, minv, dofs = tau.tolist(), self._minv_list, range(model.DOF)
-        for _ in range(c.substeps):
-            nu_h = model.body_velocity(eta_h, omega_h)
-            h_nu = model.coriolis_damping(nu_h, self.params)
-            rate = model.kinematics(eta_h, [minv[k] * (force[k] - h_nu[k]) for k in dofs])
-            eta_h, omega_h, x_h = (
-                [eta_h[k] + h * (omega_h[k] + c_eta[k]) for k in dofs],
-                [omega_h[k] + h * (x_h[k] + rate[k] + c_omega[k]) for k in dofs],
-                [x_h[k] + h * c_x[k] for k in dofs])
-        self.eta_hat, self.omega_hat, self.x_hat = (np.array(eta_h), np.array(omega_h),
-                                                    np.array(x_h))
+        out = self._substeps(self.eta_hat, self.omega_hat, self.x_hat, corr_eta, corr_omega,
+                             corr_x, tau)[0]
+        dof = model.DOF
+        self.eta_hat, self.omega_hat, self.x_hat = (out[:dof].copy(), out[dof:2 * dof].copy(),
+                                                    out[2 * dof:].copy())
         self._e1 = self.eta_hat - np.asarray(eta, dtype=float)
 
     def body_disturbance(self) -> np.ndarray:

@@ -95,7 +95,8 @@ class InnerRmpc:
                              + col[None, :, None, :]).reshape(n * dof, n * dof)
         self._ab = np.zeros((n + 1, dof, dof))
         self._r_diag = np.diag(self._r)
-        self._tau_max = np.tile(np.asarray(config.tau_max, dtype=float), n)
+        self._tau_max_stage = np.asarray(config.tau_max, dtype=float)
+        self._eye = np.eye(dof)
         #: Q2 on nu(1..N-1) and P2 on nu(N); Q2' per neighbour (eq. 21).
         self._w_ref = np.tile(np.asarray(config.q2, dtype=float), (n, 1))
         self._w_ref[-1] = config.p2
@@ -113,7 +114,7 @@ class InnerRmpc:
         # Condensed prediction nu(s+1) = A^(s+1) nu_bar + sum_{k<=s} A^k c + sum_m A^(s-m) B tau_m:
         # the matrix powers once, then every block of Gamma by index (block lower Toeplitz).
         powers = np.empty((n + 1, dof, dof))
-        powers[0] = np.eye(dof)
+        powers[0] = self._eye
         for k in range(n):
             powers[k + 1] = a @ powers[k]
         ab = self._ab
@@ -132,10 +133,13 @@ class InnerRmpc:
         gw = gamma.T * weight
         hess = 2.0 * (gw @ gamma + self._r_diag)
         grad = 2.0 * (gw @ free - gamma.T @ targets.ravel())
-        comp = np.tile(compensation, n)
-        # daqp: the first N*5 bounds are simple bounds on tau, the rest rows of Gamma (nu box).
-        upper = np.concatenate([self._tau_max - comp, self._nu_max - free])
-        lower = np.concatenate([-self._tau_max - comp, -self._nu_max - free])
+        # daqp: the first N*5 bounds are simple bounds on tau (the same each stage), the rest
+        # rows of Gamma (nu box).
+        upper, lower = np.empty(2 * n * dof), np.empty(2 * n * dof)
+        upper[:n * dof].reshape(n, dof)[:] = self._tau_max_stage - compensation
+        lower[:n * dof].reshape(n, dof)[:] = -self._tau_max_stage - compensation
+        upper[n * dof:] = self._nu_max - free
+        lower[n * dof:] = -self._nu_max - free
         x, ok, _ = qp.solve(hess, grad, gamma, upper, lower, self._sense)
         tau = x.reshape(n, dof)
         return tau, ok

@@ -19,6 +19,7 @@ import numpy as np
 
 from uuvsim import model
 from uuvsim.scenario import SOLVERS, ControllerConfig, TuningConfig
+from uuvsim.symbolic import Buffered
 from vehicle import qp
 
 #: The status of a converged solve (the solver's name, uuvsim.scenario.SOLVERS) and of the
@@ -68,26 +69,6 @@ class Result:
     cost: float
     status: str
     iterations: int
-
-
-class _Buffered:
-    """A casadi Function called through ``Function.buffer()`` on preallocated arrays: the
-    nonzeros of every input and output, read and written in place (no conversions)."""
-
-    def __init__(self, fn: ca.Function):
-        self._buf, self._call = fn.buffer()
-        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        for i, a in enumerate(self.args):
-            self._buf.set_arg(i, memoryview(a).cast("B"))
-        for i, a in enumerate(self.res):
-            self._buf.set_res(i, memoryview(a).cast("B"))
-
-    def __call__(self, *args) -> list[np.ndarray]:
-        for dst, src in zip(self.args, args, strict=True):
-            dst[:] = src
-        self._call()
-        return self.res
 
 
 @dataclass(frozen=True)
@@ -212,12 +193,12 @@ class GaussNewton:
         iu, ie = (list(map(int, i.ravel())) for i in (lay.u, lay.eta))
         ks = list(map(int, lay.slack))
         # Split by kind of variable: moves u, poses eta, the slack (both copies).
-        self._data = _Buffered(ca.Function("outer_gn_data", [z, p, lam], [
+        self._data = Buffered(ca.Function("outer_gn_data", [z, p, lam], [
             diag[iu], diag[ie], grad[iu], grad[ie], ca.sum1(grad[ks]),
             a_t[iu], a_t[ie], ca.sum1(a_t[ks]), g[-1]]))
         check = ca.Function("outer_check", [z, p], [pr.cost, ca.densify(g)])
         u, etas = pr.u, pr.etas
-        self._sensitivity = _Buffered(ca.Function("outer_sensitivity", [u, p],
+        self._sensitivity = Buffered(ca.Function("outer_sensitivity", [u, p],
                                                   [ca.densify(ca.jacobian(etas, u))]))
         # The line search's point: z of (u, slack) with its gaps closed by the rollout, its
         # cost and terminal-set value, in one call. nu(0..N-1) is the moves' running sum plus
@@ -236,7 +217,7 @@ class GaussNewton:
             parts[k] = slack_sym
         z_of_u = ca.vertcat(*parts)
         point_cost, point_g = check(z_of_u, p)
-        self._point_fn = _Buffered(ca.Function("outer_point", [u, slack_sym, p],
+        self._point_fn = Buffered(ca.Function("outer_point", [u, slack_sym, p],
                                                [point_cost, point_g[-1], z_of_u]))
         # nu(0..N-1) = nu(-1) + L (m u): L sums the moves up to each stage.
         self._cumulate = np.kron(np.tril(np.ones((n, n))), np.eye(dof))
