@@ -50,15 +50,19 @@ def test_sig():
 
 def test_the_casadi_substeps_are_the_float_ones_bit_for_bit():
     # every vehicle's observer steps on them: any difference would change every trajectory hash
-    from vehicle.feso import substeps, substeps_function
+    from uuvsim.symbolic import Buffered, params_values
+    from vehicle.feso import reciprocal_mass, substeps, substeps_function
     params = model.perturbed(model.NOMINAL, 0.15, np.random.default_rng(1))
-    fn = substeps_function(params, 0.02, 10)
+    fn = Buffered(substeps_function(0.02, 10))
+    fn.hold(7, reciprocal_mass(params))
+    fn.hold(8, params_values(params))
     rng = np.random.default_rng(0)
     for case in range(500):
         args = [rng.normal(size=5) * s for s in (10.0, 1.0, 0.1, 1.0, 1.0, 0.1, 100.0)]
         if case % 5 == 0:             # at rest: zeros and negative zeros
             args[1][:] = 0.0
             args[2][3:] = -0.0
-        want = np.concatenate(substeps(*(a.tolist() for a in args), params, 0.02, 10))
+        want = np.concatenate(substeps(*(a.tolist() for a in args), params,
+                                       reciprocal_mass(params), 0.02, 10))
         got = fn(*args)[0]
         np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))

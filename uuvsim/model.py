@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import ModuleType
 
@@ -308,34 +309,49 @@ def _rk4(rate, x: list, h: float, substeps: int) -> list:
 
 
 class Rk4Function:
-    """:func:`rk4_step` in still water, from t0 (s), as one CasADi function of one vehicle's
-    parameters: ``step(state, tau, t0) -> [eta; nu]``, the same operations in the same order
-    (:mod:`uuvsim.symbolic`). ``nu_limit``: the disturbance of eq. 42 (:func:`eq42_force`
-    with that saturation), or None for none (a zero force, added as the plant adds it)."""
+    """:func:`rk4_step` in still water, from t0 (s), as one CasADi function:
+    ``step(state, tau, t0) -> [eta; nu]`` with one vehicle's parameters, the same operations in
+    the same order (:mod:`uuvsim.symbolic`). ``nu_limit``: the disturbance of eq. 42
+    (:func:`eq42_force` with that saturation, m/s: its first three entries), or None for none
+    (a zero force, added as the plant adds it). The function is built once per process and
+    (dt, substeps)."""
 
     def __init__(self, params: VehicleParams, dt: float, substeps: int,
-                 nu_limit: tuple[float, float, float] | None):
-        import casadi as ca
-
-        from uuvsim.symbolic import Buffered
-
-        state, tau_s = ca.SX.sym("state", 2 * DOF), ca.SX.sym("tau", DOF)
-        t0, cube, zero = ca.SX.sym("t0"), ca.SX.sym("cube"), ca.SX.sym("zero")
-        tau = [tau_s[k] for k in range(DOF)]
-        if nu_limit is None:
-            def force(_t, _y):
-                return [zero] * DOF
-        else:
-            force = eq42_force(params, nu_limit, t0, ca, cube, zero)
-
-        def rate(t, y):
-            return _still_water(y, tau, params, force(t, y), ca)
-        x = _rk4(rate, [state[k] for k in range(2 * DOF)], dt / substeps, substeps)
-        self._fn = Buffered(ca.Function("plant_rk4", [state, tau_s, t0, cube, zero],
-                                        [ca.vertcat(*x)]))
+                 nu_limit: Sequence[float] | None):
+        from uuvsim.symbolic import Buffered, params_values
+        self._fn = Buffered(_rk4_function(dt, substeps, nu_limit is not None))
+        self._fn.hold(3, params_values(params))
+        self._fn.hold(4, list(nu_limit)[:3] if nu_limit is not None else (0.0, 0.0, 0.0))
+        self._fn.hold(5, 3.0)                     # cube
+        self._fn.hold(6, 0.0)                     # zero
 
     def __call__(self, state: np.ndarray, tau: np.ndarray, t0: float) -> np.ndarray:
-        return self._fn(state, tau, t0, 3.0, 0.0)[0].copy()
+        return self._fn(state, tau, t0)[0].copy()
+
+
+@functools.cache
+def _rk4_function(dt: float, substeps: int, disturbed: bool):
+    """The CasADi function of :class:`Rk4Function`: (state, tau, t0, params, nu_limit, cube,
+    zero) -> state after dt."""
+    import casadi as ca
+
+    from uuvsim.symbolic import params_symbols
+    state, tau_s = ca.SX.sym("state", 2 * DOF), ca.SX.sym("tau", DOF)
+    t0, limit = ca.SX.sym("t0"), ca.SX.sym("nu_limit", 3)
+    cube, zero = ca.SX.sym("cube"), ca.SX.sym("zero")
+    params_sym, params = params_symbols(VehicleParams)
+    tau = [tau_s[k] for k in range(DOF)]
+    if disturbed:
+        force = eq42_force(params, [limit[k] for k in range(3)], t0, ca, cube, zero)
+    else:
+        def force(_t, _y):
+            return [zero] * DOF
+
+    def rate(t, y):
+        return _still_water(y, tau, params, force(t, y), ca)
+    x = _rk4(rate, [state[k] for k in range(2 * DOF)], dt / substeps, substeps)
+    return ca.Function("plant_rk4", [state, tau_s, t0, params_sym, limit, cube, zero],
+                       [ca.vertcat(*x)])
 
 
 def _still_water(x, tau, params: VehicleParams, tau_d, xp: ModuleType = math) -> list:

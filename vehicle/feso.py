@@ -22,6 +22,7 @@ sub-steps per control period; tau is held. The sub-steps are one CasADi function
 
 from __future__ import annotations
 
+import functools
 import math
 
 import casadi as ca
@@ -29,7 +30,7 @@ import numpy as np
 
 from uuvsim import model
 from uuvsim.scenario import FesoConfig
-from uuvsim.symbolic import Buffered
+from uuvsim.symbolic import Buffered, params_symbols, params_values
 
 
 def sig(e: np.ndarray, a: float) -> np.ndarray:
@@ -38,11 +39,13 @@ def sig(e: np.ndarray, a: float) -> np.ndarray:
 
 
 def substeps(eta_h, omega_h, x_h, c_eta, c_omega, c_x, tau, params: model.VehicleParams,
-             h: float, n: int, xp=math) -> tuple[list, list, list]:
+             minv, h: float, n: int, xp=math) -> tuple[list, list, list]:
     """The model part of eq. 13 over one period: ``n`` explicit Euler sub-steps of h seconds
     from (eta_hat, omega_hat, X_hat) under the held thrust tau and the held corrections c_*,
-    on sequences of floats (``xp = math``) or CasADi symbols (``xp = casadi``)."""
-    minv, dofs = [1.0 / m for m in params.mass], range(model.DOF)
+    on sequences of floats (``xp = math``) or CasADi symbols (``xp = casadi``). ``minv``: the
+    reciprocal masses, 1 / M (a symbol given them, not 1 / M on symbols: CasADi would turn
+    (1 / m) y into y / m)."""
+    dofs = range(model.DOF)
     for _ in range(n):
         nu_h = model.body_velocity(eta_h, omega_h, xp)
         h_nu = model.coriolis_damping(nu_h, params, xp)
@@ -54,15 +57,24 @@ def substeps(eta_h, omega_h, x_h, c_eta, c_omega, c_x, tau, params: model.Vehicl
     return eta_h, omega_h, x_h
 
 
-def substeps_function(params: model.VehicleParams, h: float, n: int) -> Buffered:
+def reciprocal_mass(params: model.VehicleParams) -> list[float]:
+    """1 / M, element-wise (kg^-1, (kg m^2)^-1): the ``minv`` of :func:`substeps`."""
+    return [1.0 / m for m in params.mass]
+
+
+@functools.cache
+def substeps_function(h: float, n: int) -> ca.Function:
     """:func:`substeps` as one CasADi function of (eta_hat, omega_hat, X_hat, c_eta, c_omega,
-    c_x, tau) -> [eta_hat; omega_hat; X_hat], the same operations in the same order as on
-    floats (:mod:`uuvsim.symbolic`; tests/test_feso.py holds them bit for bit)."""
-    names = ("eta_hat", "omega_hat", "x_hat", "c_eta", "c_omega", "c_x", "tau")
+    c_x, tau, params, minv) -> [eta_hat; omega_hat; X_hat], the same operations in the same
+    order as on floats (:mod:`uuvsim.symbolic`; tests/test_feso.py holds them bit for bit),
+    built once per process."""
+    names = ("eta_hat", "omega_hat", "x_hat", "c_eta", "c_omega", "c_x", "tau", "minv")
     args = [ca.SX.sym(name, model.DOF) for name in names]
-    out = substeps(*([a[k] for k in range(model.DOF)] for a in args), params, h, n, ca)
-    return Buffered(ca.Function("feso_substeps", args, [ca.vertcat(*out[0], *out[1],
-                                                                     *out[2])]))
+    params_sym, params = params_symbols(model.VehicleParams)
+    *state, minv = ([a[k] for k in range(model.DOF)] for a in args)
+    out = substeps(*state, params, minv, h, n, ca)
+    return ca.Function("feso_substeps", [*args, params_sym],
+                       [ca.vertcat(*out[0], *out[1], *out[2])])
 
 
 class Feso:
@@ -75,7 +87,9 @@ class Feso:
         self.a1 = config.a1
         self.a2 = 2.0 * config.a1 - 1.0  # paper eq. 13: a2 = 2 a1 - 1
         self.a3 = 3.0 * config.a1 - 2.0  # a3 = 3 a1 - 2
-        self._substeps = substeps_function(params, dt / config.substeps, config.substeps)
+        self._substeps = Buffered(substeps_function(dt / config.substeps, config.substeps))
+        self._substeps.hold(7, reciprocal_mass(params))
+        self._substeps.hold(8, params_values(params))
         self.eta_hat = np.zeros(model.DOF)
         self.omega_hat = np.zeros(model.DOF)
         self.x_hat = np.zeros(model.DOF)
