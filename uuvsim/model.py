@@ -271,8 +271,8 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, params: VehicleParams, dt: floa
     with the state as a list of floats. ``current``: see :func:`derivative`, with t since the
     start of the step; it is sampled at every stage. The stages run on Python floats: with
     numpy's call overhead on 10-vectors they cost twice as much; in still water on
-    :func:`_still_water`, the derivative written out. :func:`rk4_function` is the same step in
-    still water as a CasADi function, bit for bit, ten times faster.
+    :func:`_still_water`, the derivative written out. :class:`Rk4Function` is the same step in
+    still water as a CasADi function, bit for bit, about eight times faster.
     """
     x = _floats(state)
     tau = _floats(tau)
@@ -318,6 +318,8 @@ class Rk4Function:
 
     def __init__(self, params: VehicleParams, dt: float, substeps: int,
                  nu_limit: Sequence[float] | None):
+        # casadi loads where a plant is built (the ocean, the in-process runner), not in every
+        # process that imports the model
         from uuvsim.symbolic import Buffered, params_values
         self._fn = Buffered(_rk4_function(dt, substeps, nu_limit is not None))
         self._fn.hold(3, params_values(params))
