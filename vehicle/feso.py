@@ -16,8 +16,8 @@ Two readings of eq. 13 as printed:
 tau_d = M J^-1 (X_hat - J' nu_hat), which the inner loop cancels.
 
 Discretisation: sampled data (see :meth:`Feso.update`), explicit Euler with ``substeps``
-sub-steps per control period; tau is held. The sub-steps are one CasADi function per vehicle
-(:func:`substeps_function`), built from the same scalar formulas as on floats.
+sub-steps per control period; tau is held. The sub-steps are one CasADi function, built once per
+process from the same scalar formulas as on floats (:func:`substeps_function`).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def reciprocal_mass(params: model.VehicleParams) -> list[float]:
 @functools.cache
 def substeps_function(h: float, n: int) -> ca.Function:
     """:func:`substeps` as one CasADi function of (eta_hat, omega_hat, X_hat, c_eta, c_omega,
-    c_x, tau, params, minv) -> [eta_hat; omega_hat; X_hat], the same operations in the same
+    c_x, tau, minv, params) -> [eta_hat; omega_hat; X_hat], the same operations in the same
     order as on floats (:mod:`uuvsim.symbolic`; tests/test_feso.py holds them bit for bit),
     built once per process."""
     names = ("eta_hat", "omega_hat", "x_hat", "c_eta", "c_omega", "c_x", "tau", "minv")
