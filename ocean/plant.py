@@ -79,19 +79,20 @@ class FleetPlant:
         #: The thrusters' limit (N, N m): what the controller is told it may command
         #: (ControllerConfig.tau_max), and all any command gets.
         self.tau_max = np.asarray(scenario.controller.tau_max, dtype=float)
-        #: The body velocity eq. 42 is evaluated at is saturated at this (floats: the RK4
-        #: stages use it on floats).
-        self.nu_limit: list[float] = (DISTURBANCE_NU_LIMIT * np.asarray(
-            scenario.controller.nu_max, dtype=float)).tolist()
-        self.current = current_field(scenario)
         cfg = scenario.plant
+        #: The body velocity eq. 42 is evaluated at is saturated at this (floats: the RK4
+        #: stages use it on floats); None where the scenario has no disturbance.
+        self.nu_limit: list[float] | None = None
+        if cfg.disturbance == "eq42":
+            self.nu_limit = (DISTURBANCE_NU_LIMIT * np.asarray(scenario.controller.nu_max,
+                                                               dtype=float)).tolist()
+        self.current = current_field(scenario)
         self.plants: dict[int, Plant] = {}
         for i in scenario.follower_ids:
             params = model.perturbed(model.NOMINAL, cfg.perturbation,
                                      seeds.rng(scenario.seed, seeds.PERTURBATION, i))
             still = None if self.current is not None else model.Rk4Function(
-                params, self.dt, cfg.substeps,
-                self.nu_limit if cfg.disturbance == "eq42" else None)
+                params, self.dt, cfg.substeps, self.nu_limit)
             self.plants[i] = Plant(i, params, initial_state(scenario, i),
                                    np.zeros(model.DOF), np.zeros(model.DOF),
                                    still_water_step=still)
@@ -112,7 +113,7 @@ class FleetPlant:
         it: ``force(t, x)`` (N, N m; five floats) at time t0 + t of the state x (floats or an
         array). Eq. 42 is evaluated at the body velocity saturated at DISTURBANCE_NU_LIMIT times
         nu_max."""
-        if self.scenario.plant.disturbance == "eq42":
+        if self.nu_limit is not None:
             return model.eq42_force(p.params, self.nu_limit, t0)
         return lambda _t, _x: [0.0] * model.DOF
 

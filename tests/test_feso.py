@@ -50,12 +50,9 @@ def test_sig():
 
 def test_the_casadi_substeps_are_the_float_ones_bit_for_bit():
     # every vehicle's observer steps on them: any difference would change every trajectory hash
-    from uuvsim.symbolic import Buffered, params_values
-    from vehicle.feso import reciprocal_mass, substeps, substeps_function
+    from vehicle.feso import reciprocal_mass, substeps, vehicle_substeps
     params = model.perturbed(model.NOMINAL, 0.15, np.random.default_rng(1))
-    fn = Buffered(substeps_function(0.02, 10))
-    fn.hold(7, reciprocal_mass(params))
-    fn.hold(8, params_values(params))
+    fn = vehicle_substeps(params, 0.02, 10)
     rng = np.random.default_rng(0)
     for case in range(500):
         args = [rng.normal(size=5) * s for s in (10.0, 1.0, 0.1, 1.0, 1.0, 0.1, 100.0)]

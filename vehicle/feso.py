@@ -77,6 +77,15 @@ def substeps_function(h: float, n: int) -> ca.Function:
                        [ca.vertcat(*out[0], *out[1], *out[2])])
 
 
+def vehicle_substeps(params: model.VehicleParams, h: float, n: int) -> Buffered:
+    """:func:`substeps_function` for one vehicle, its 1/M and parameters held: called with
+    (eta_hat, omega_hat, X_hat, c_eta, c_omega, c_x, tau)."""
+    fn = Buffered(substeps_function(h, n))
+    fn.hold(7, reciprocal_mass(params))
+    fn.hold(8, params_values(params))
+    return fn
+
+
 class Feso:
     """The observer of one vehicle; :meth:`update` advances it by one control period."""
 
@@ -87,9 +96,7 @@ class Feso:
         self.a1 = config.a1
         self.a2 = 2.0 * config.a1 - 1.0  # paper eq. 13: a2 = 2 a1 - 1
         self.a3 = 3.0 * config.a1 - 2.0  # a3 = 3 a1 - 2
-        self._substeps = Buffered(substeps_function(dt / config.substeps, config.substeps))
-        self._substeps.hold(7, reciprocal_mass(params))
-        self._substeps.hold(8, params_values(params))
+        self._substeps = vehicle_substeps(params, dt / config.substeps, config.substeps)
         self.eta_hat = np.zeros(model.DOF)
         self.omega_hat = np.zeros(model.DOF)
         self.x_hat = np.zeros(model.DOF)
