@@ -135,18 +135,18 @@ class FleetPlant:
         # Thrusters saturate: a command beyond tau_max (a bug, or a vehicle taken over) gets
         # tau_max. The controller saturates its own commands, so an honest run is unchanged.
         asked = np.asarray(tau, dtype=float)
-        tau = np.clip(asked, -self.tau_max, self.tau_max)
-        p.clamped = bool(np.any(tau != asked))
+        tau = asked.clip(-self.tau_max, self.tau_max)
+        p.clamped = bool((tau != asked).any())
         nu = p.state[model.DOF:]
         force = self.disturbance(p, t0)
         force0 = force(0.0, p.state)
         current = None if self.current is None else self.current.in_plant(t0)
         if current is None:
-            true_acc = np.array(model.kinetics(nu, tau, p.params, force0))
+            true_acc = np.array(model.kinetics(nu.tolist(), tau.tolist(), p.params, force0))
         else:
             true_acc = np.array(model.derivative(p.state.tolist(), tau.tolist(), p.params,
                                                  force0, current)[model.DOF:])
-        nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
+        nominal_h = np.array(model.coriolis_damping(nu.tolist(), model.NOMINAL))
         p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
         if p.still_water_step is not None:
             p.state = p.still_water_step(p.state, tau, t0)

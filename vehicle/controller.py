@@ -242,7 +242,7 @@ class DrmpcController:
         # with a lag of dnu_max the reference could never rise. At the first trigger it is the
         # measurement, clipped into the box of eq. 19.
         if self.plan_nu is None:
-            nu_prev = np.clip(nu, -np.asarray(c.nu_max), np.asarray(c.nu_max))
+            nu_prev = np.asarray(nu).clip(-np.asarray(c.nu_max), np.asarray(c.nu_max))
         else:
             nu_prev = self.plan_nu[min(k - 1 - self.plan_step, self.n - 1)]
         x0 = self.outer.initial_guess(eta, nu_prev, plan)
@@ -304,7 +304,7 @@ class DrmpcController:
             self.nu_bar = np.array(nu, dtype=float)
         if c.feso.enabled:
             share = c.tuning.compensation_share
-            comp = -np.clip(disturbance, -share * self._tau_max, share * self._tau_max)
+            comp = -disturbance.clip(-share * self._tau_max, share * self._tau_max)
         else:
             comp = np.zeros(model.DOF)
         tau_bar, ok = self.inner.solve(self.nu_bar, nu_ref, neighbour_nu, comp)
@@ -318,8 +318,9 @@ class DrmpcController:
         tau = tau_bar[0] + comp
         if c.auxiliary_law:
             tau = tau + self.kappa @ (self.nu_bar - nu)
-        tau = np.clip(tau, -self._tau_max, self._tau_max)
-        self.nu_bar = np.array(model.euler_nu(self.nu_bar, tau_bar[0], self.params, self.dt))
+        tau = tau.clip(-self._tau_max, self._tau_max)
+        self.nu_bar = np.array(model.euler_nu(self.nu_bar.tolist(), tau_bar[0].tolist(),
+                                              self.params, self.dt))
         return tau, not ok, nu_ref[0]
 
 

@@ -111,7 +111,7 @@ class Feso:
 
     def nu_hat(self) -> np.ndarray:
         """Estimated body velocity nu_hat = J(eta_hat)^-1 omega_hat."""
-        return np.array(model.body_velocity(self.eta_hat, self.omega_hat))
+        return np.array(model.body_velocity(self.eta_hat.tolist(), self.omega_hat.tolist()))
 
     def update(self, eta: np.ndarray, tau: np.ndarray) -> None:
         """Advances one period under the thrust ``tau`` held over it, then takes the new
@@ -140,4 +140,4 @@ class Feso:
         nu_hat = self.nu_hat()
         jdot_nu = model.rotation_rate(self.eta_hat, nu_hat) @ nu_hat
         return np.asarray(self.params.mass) * np.array(
-            model.body_velocity(self.eta_hat, self.x_hat - jdot_nu))
+            model.body_velocity(self.eta_hat.tolist(), (self.x_hat - jdot_nu).tolist()))

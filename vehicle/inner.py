@@ -116,7 +116,7 @@ class InnerRmpc:
         powers = np.empty((n + 1, dof, dof))
         powers[0] = self._eye
         for k in range(n):
-            powers[k + 1] = a @ powers[k]
+            np.matmul(a, powers[k], out=powers[k + 1])
         ab = self._ab
         np.matmul(powers[:n], b, out=ab[:n])              # A^k B, k = 0..N-1; ab[N] = 0
         gamma = ab.ravel()[self._gamma_index]

@@ -71,22 +71,25 @@ def shifted(packet: Packet, step: int, length: int, dt: float,
         idx = np.arange(length + 1) + age
         nu[:] = np.where((idx < n_nu)[:, None], packet.nu[np.minimum(idx, n_nu - 1)], 0.0)
         return eta, nu
-    last_nu = packet.nu[-1]
-    straight = last_nu.copy()
+    idx = np.arange(length + 1) + age
+    nu[:] = packet.nu[np.minimum(idx, n_nu - 1)]       # its last velocity held beyond
+    inside = min(length + 1, max(0, n_eta - age))        # rows still within its horizon
+    eta[:inside] = packet.eta[age:age + inside]
+    if inside == length + 1:
+        return eta, nu
+    # Beyond: rolled on straight (pitch and yaw rates zeroed), on floats (5 numbers a stage).
+    straight = packet.nu[-1].tolist()
     straight[model.Q] = straight[model.R] = 0.0
-    pose = packet.eta[-1]
-    for s in range(length + 1):
-        idx = s + age
-        nu[s] = packet.nu[idx] if idx < n_nu else last_nu
-        if idx < n_eta:
-            eta[s] = packet.eta[idx]
-        else:
-            if s == 0:  # the whole window lies beyond the horizon: roll from its end
-                for _ in range(idx - (n_eta - 1)):
-                    pose = np.array(model.euler_eta(pose, straight, dt))
-            else:
-                pose = np.array(model.euler_eta(eta[s - 1], straight, dt))
-            eta[s] = pose
+    if inside == 0:  # the whole window lies beyond the horizon: roll from its end
+        pose = packet.eta[-1].tolist()
+        for _ in range(age - (n_eta - 1)):
+            pose = model.euler_eta(pose, straight, dt)
+    else:
+        pose = model.euler_eta(eta[inside - 1].tolist(), straight, dt)
+    eta[inside] = pose
+    for s in range(inside + 1, length + 1):
+        pose = model.euler_eta(pose, straight, dt)
+        eta[s] = pose
     return eta, nu
 
 
@@ -129,10 +132,10 @@ class NeighbourTable:
             return f"sent at step {p.sent_step}, delivered at step {step}"
         if not 1 <= p.interval <= self.max_interval:
             return f"interval {p.interval} outside 1..{self.max_interval}"
-        if np.any(np.abs(p.nu) > self.nu_bound):
+        if (np.abs(p.nu) > self.nu_bound).any():
             return f"velocities beyond {NU_PLAUSIBLE:g} nu_max"
-        if self.area is not None and (np.any(p.eta[:, :3] < self.area[0])
-                                      or np.any(p.eta[:, :3] > self.area[1])):
+        if self.area is not None and ((p.eta[:, :3] < self.area[0]).any()
+                                      or (p.eta[:, :3] > self.area[1]).any()):
             return "poses outside the operating area"
         return None
 

@@ -275,12 +275,12 @@ class OuterNmpc:
         """A primal start: ``nu_plan`` (or nu0 held) rolled out through f1 from eta0."""
         z = np.zeros(self._nz)
         nu_prev = np.asarray(nu0, dtype=float)
-        eta = np.asarray(eta0, dtype=float)
+        eta = np.asarray(eta0, dtype=float).tolist()     # f1 on floats: 5 numbers a stage
         for s in range(self.n):
             nu_s = nu_prev if nu_plan is None else nu_plan[s]
             z[self._idx_u[s]] = nu_s - nu_prev
             z[self._idx_nu[s]] = nu_s
-            eta = np.array(model.euler_eta(eta, nu_s, self.dt))
+            eta = model.euler_eta(eta, nu_s.tolist(), self.dt)
             z[self._idx_eta[s]] = eta
             nu_prev = nu_s
         return z

@@ -132,7 +132,7 @@ class _VariantQp:
             keep = self._relaxed
             dx, solved, lam = qp.solve(self.hess, q, self.rows[self._terminal_row],
                                        upper[keep], lower[keep], self.sense[keep])
-            if solved and np.any(np.abs(nu_now + self.lm @ dx[:-1]) > nu_max + self.nu_box_slack):
+            if solved and (np.abs(nu_now + self.lm @ dx[:-1]) > nu_max + self.nu_box_slack).any():
                 keep = None
         if keep is None:
             dx, solved, lam = qp.solve(self.hess, q, self.rows, upper, lower, self.sense)
@@ -145,7 +145,7 @@ class _VariantQp:
             m[:] = 0.0
             m[keep] = lam
         self.sense[:] = np.where(m > 0, 1, np.where(m < 0, 3, 0))  # daqp: lam < 0 at lower
-        self.box_active = bool(np.any(m[nf + 1:-1] != 0.0))
+        self.box_active = bool((m[nf + 1:-1] != 0.0).any())
         return dx, True
 
 
@@ -298,7 +298,7 @@ class GaussNewton:
             here = point.merit(mu)
             alpha = 1.0
             while True:
-                trial = self._point(np.clip(u + alpha * du, -self._dnu_max, self._dnu_max),
+                trial = self._point((u + alpha * du).clip(-self._dnu_max, self._dnu_max),
                                     max(0.0, slack + alpha * ds), p)
                 if alpha <= t.gn_min_step or trial.merit(mu) <= here:
                     break
@@ -327,11 +327,11 @@ class GaussNewton:
         dof = model.DOF
         dnu_max, nu_max = self._dnu_max[:dof], self._nu_max[:dof]
         stages = np.flatnonzero(mask)
-        target = np.clip(nu_target[stages], -nu_max, nu_max)
-        start = np.clip(nu_prev, -nu_max, nu_max)
+        target = nu_target[stages].clip(-nu_max, nu_max)
+        start = nu_prev.clip(-nu_max, nu_max)
         u = np.zeros((self.n, dof))
         moves = np.diff(target, axis=0, prepend=start[None, :])
-        if np.all(np.abs(moves) <= dnu_max):        # the plan itself (the usual case)
+        if (np.abs(moves) <= dnu_max).all():        # the plan itself (the usual case)
             u[stages] = moves
             return u.ravel()
         # Rate-limited, stage by stage (on floats: 5 numbers a stage, numpy's overhead would be
