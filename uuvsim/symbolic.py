@@ -26,6 +26,7 @@ import fcntl
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -71,8 +72,9 @@ def compiler() -> str | None:
 def native(fn: ca.Function) -> ca.Function:
     """``fn`` as compiled C (from the cache, or compiled into it now), or ``fn`` itself where
     there is no compiler (:func:`compiler`) or it failed (said once, as a warning). The key of
-    the cache is a digest of the generated source, CasADi's version, the compiler and its
-    flags; processes that need the same function at once build it once (a lock per function)."""
+    the cache is a digest of the generated source, CasADi's version, the machine's
+    architecture, the compiler and its flags; processes that need the same function at once
+    build it once (a lock per function)."""
     cc = compiler()
     if cc is None:
         return fn
@@ -88,8 +90,8 @@ def _native(fn: ca.Function, cc: str) -> ca.Function:
     gen = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
     gen.add(fn)
     source = gen.dump()
-    digest = hashlib.sha256("\0".join(
-        (source, ca.__version__, cc, *COMPILER_FLAGS)).encode()).hexdigest()[:24]
+    key = (source, ca.__version__, platform.machine(), cc, *COMPILER_FLAGS)
+    digest = hashlib.sha256("\0".join(key).encode()).hexdigest()[:24]
     loaded = _loaded.get(digest)
     if loaded is not None:
         return loaded

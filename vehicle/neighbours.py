@@ -66,12 +66,11 @@ def shifted(packet: Packet, step: int, length: int, dt: float,
     n_eta, n_nu = packet.eta.shape[0], packet.nu.shape[0]
     eta = np.empty((length + 1, model.DOF))
     nu = np.empty((length + 1, model.DOF))
+    idx = np.arange(length + 1) + age
     if hold:
-        eta[:] = packet.eta[np.minimum(np.arange(length + 1) + age, n_eta - 1)]
-        idx = np.arange(length + 1) + age
+        eta[:] = packet.eta[np.minimum(idx, n_eta - 1)]
         nu[:] = np.where((idx < n_nu)[:, None], packet.nu[np.minimum(idx, n_nu - 1)], 0.0)
         return eta, nu
-    idx = np.arange(length + 1) + age
     nu[:] = packet.nu[np.minimum(idx, n_nu - 1)]       # its last velocity held beyond
     inside = min(length + 1, max(0, n_eta - age))        # rows still within its horizon
     eta[:inside] = packet.eta[age:age + inside]
