@@ -50,7 +50,7 @@ COMPILER_FLAGS = ("-O1", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-mat
 _loaded: dict[str, ca.Function] = {}
 #: What :func:`native` gave for each function object it was given (kept: the id stays theirs).
 _by_function: dict[int, tuple[ca.Function, ca.Function]] = {}
-#: Causes already logged (a missing or failing compiler is said once per process).
+#: Functions (by name) whose failed compilation was logged: said once per name and process.
 _said: set[str] = set()
 
 
