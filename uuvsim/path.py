@@ -42,6 +42,9 @@ class ReferencePath:
             else:
                 before = self._psi_at(n - 1, self._starts[n])
                 self._psi_start.append(raw + 2 * math.pi * round((before - raw) / (2 * math.pi)))
+        #: (step n, dt) -> sample(n dt) for the steps of the last prediction: the next one
+        #: starts a step later and shares all its samples but one.
+        self._by_step: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
 
     def _index(self, t: float) -> int:
         return min(bisect.bisect_left(self._ends, t), len(self.segments) - 1)
@@ -68,11 +71,17 @@ class ReferencePath:
         """The leader's broadcast at ``step``: eta_0(s), s = 0..N and nu_0(s), s = 0..N-1."""
         eta = np.empty((horizon + 1, DOF))
         nu = np.empty((horizon, DOF))
+        memo = {}
         for s in range(horizon + 1):
-            e, v = self.sample((step + s) * dt)
-            eta[s] = e
+            key = (step + s, dt)
+            got = self._by_step.get(key)
+            if got is None:
+                got = self.sample((step + s) * dt)
+            memo[key] = got
+            eta[s] = got[0]
             if s < horizon:
-                nu[s] = v
+                nu[s] = got[1]
+        self._by_step = memo
         return eta, nu
 
 
