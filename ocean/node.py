@@ -1,7 +1,6 @@
 """The ocean process: owns every true plant and the clock, and paces the lockstep.
 
-Per step k: publish ``clock`` and ``state/i`` for every follower (the vehicles learn the step
-from it); wait for ``cmd/i`` of step k
+Per step k: publish ``clock`` and ``state/i`` for every follower; wait for ``cmd/i`` of step k
 from every member vehicle (wall-clock deadline), integrating each vehicle's plant as soon as
 its command is in (the others are still computing), and the silent ones at the end; publish
 ``plant`` (the truth of step k, for the supervisor). A vehicle without a command for step k is
@@ -19,8 +18,7 @@ rejoins does not depend on how long its process takes to start. In real time not
 
 Faults land on exact steps: the ocean holds the clock at every step of ``--hold-at`` (the
 supervisor's scheduled faults) and of the ``fault`` queries (faults given from the terminal),
-before publishing that step, until the supervisor says ``done`` on ``control``; while it holds,
-it repeats its last step on ``held``.
+before publishing that step, until the supervisor says ``done`` on ``control``.
 
 Membership (lockstep): a vehicle whose process exits leaves at once (its session closes); one
 that is alive but misses the deadline is dropped, and takes part again only when it asks to
@@ -42,8 +40,8 @@ from uuvsim import bus, codec, membership, node, topics
 from uuvsim.scenario import Scenario
 
 ROLE = "ocean"
-#: While it holds the clock, the ocean repeats its last step on ``held`` this often (s): a
-#: vehicle whose session was reset during a hang learns from it that it fell behind.
+#: While it holds the clock, the ocean repeats its last clock this often (s): a vehicle whose
+#: session was reset during a hang learns from it that it fell behind.
 CLOCK_REPEAT_S = 0.5
 
 
@@ -83,7 +81,7 @@ class Ocean:
         # pre-placed (issue 21), and the first valid one of a step is the vehicle's
         if m.step > self.opened:
             return "early"
-        cause = self.mailbox.offer(topics.COMMAND, i, m)
+        cause = self.mailbox.offer(topics.COMMAND, i, m, m.body.tau)
         if cause is None:
             self.last_command[i] = max(self.last_command.get(i, -1), m.step)
         return cause
@@ -143,23 +141,23 @@ class Ocean:
     # --- the clock ----------------------------------------------------------------------------
 
     def hold(self, until, k: int, timeout_s: float | None = node.START_TIMEOUT_S) -> bool:
-        """Waits for ``until()``, repeating the last step on ``held``; False after the timeout
-        (None: no timeout)."""
+        """Waits for ``until()``, repeating the last clock; False after the timeout (None: no
+        timeout)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not self.mailbox.wait(until, CLOCK_REPEAT_S):
             if deadline is not None and time.monotonic() > deadline:
                 return False
             if k > self.args.start_step:
-                self.b.publish(topics.HELD, None, k - 1,
+                self.b.publish(topics.CLOCK, None, k - 1,
                                codec.Clock(t_s=(k - 1) * self.scenario.dt_s))
         return True
 
-    def step_lockstep(self, k: int) -> dict[int, codec.Command | None]:
+    def step_lockstep(self, k: int) -> dict[int, np.ndarray | None]:
         """Lockstep: waits for step k's commands from every member (or the deadline), and
         integrates each vehicle's plant as soon as its command is in, while the others are
         still computing; the silent ones are integrated by the caller. Returns what one wait
         and one take of every command at the end would give."""
-        commands: dict[int, codec.Command | None] = {}
+        commands: dict[int, np.ndarray | None] = {}
         deadline = time.monotonic() + self.args.deadline
         mailbox, ids = self.mailbox, self.ids
 
@@ -174,7 +172,7 @@ class Ocean:
             for i in ids:
                 if i not in commands and mailbox.has(topics.COMMAND, i, k):
                     commands[i] = mailbox.take(topics.COMMAND, i, k)
-                    self.plant.step_one(k, i, commands[i].tau)
+                    self.plant.step_one(k, i, commands[i])
             left = deadline - time.monotonic()
             if not waiting() or left <= 0 or not mailbox.wait(news, left):
                 break
@@ -182,14 +180,13 @@ class Ocean:
             if i not in commands:
                 commands[i] = mailbox.take(topics.COMMAND, i, k)
                 if commands[i] is not None:
-                    self.plant.step_one(k, i, commands[i].tau)
+                    self.plant.step_one(k, i, commands[i])
         return commands
 
-    def step_realtime(self, k: int, tick_end: float) -> tuple[dict, dict, tuple[int, ...]]:
+    def step_realtime(self, k: int, tick_end: float) -> tuple[dict, tuple[int, ...]]:
         """Real time: step k lasts one tick of the wall clock, whoever is ready. A late
-        command (of step k - 1, in after its tick) is applied from the step it arrived in,
-        where there is none of step k. Returns the commands of step k, the late ones, and the
-        silent vehicles (no command of step k)."""
+        command (of an earlier step) is applied from the step it arrived in. Returns the
+        commands and the silent vehicles (no command of step k)."""
         mailbox, ids = self.mailbox, self.ids
 
         def ready() -> bool:
@@ -198,10 +195,11 @@ class Ocean:
 
         mailbox.wait(ready, max(0.0, tick_end - time.monotonic()))
         on_time = {i: mailbox.take(topics.COMMAND, i, k) for i in ids}
-        late = {i: mailbox.take(topics.COMMAND, i, k - 1) for i in ids}
         silent = tuple(i for i in ids if on_time[i] is None)
+        commands = {i: on_time[i] if on_time[i] is not None
+                    else mailbox.take(topics.COMMAND, i, k - 1) for i in ids}
         time.sleep(max(0.0, tick_end - time.monotonic()))
-        return on_time, late, silent
+        return commands, silent
 
     def run(self) -> int:
         args, scenario, log, ids = self.args, self.scenario, self.log, self.ids
@@ -254,11 +252,10 @@ class Ocean:
 
                 if args.realtime is None:
                     commands = self.step_lockstep(k)
-                    came_late = dict.fromkeys(ids)
                     silent = tuple(i for i in ids if commands[i] is None)
                 else:
                     tick_end = t_start + (k + 1 - args.start_step) * tick
-                    commands, came_late, silent = self.step_realtime(k, tick_end)
+                    commands, silent = self.step_realtime(k, tick_end)
                 # real time applies a late command in the next step: step k's stay welcome
                 mailbox.discard_before(k + 1 if args.realtime is None else k)
                 late = tuple(i for i in silent if self.members.expected(i, k))
@@ -272,9 +269,7 @@ class Ocean:
                     for i in silent:
                         plant.step_one(k, i, None)
                 else:
-                    # a late command of step k - 1 holds where none of step k came
-                    plant.step(k, {i: _tau(commands[i] if commands[i] is not None
-                                           else came_late[i]) for i in ids})
+                    plant.step(k, commands)
                 p = plant.plants
                 b.publish(topics.PLANT, None, k, codec.PlantTruth(
                     ids=ids,
@@ -283,20 +278,10 @@ class Ocean:
                     tau=np.array([p[i].tau for i in ids]),
                     tau_d=np.array([p[i].tau_equivalent for i in ids]),
                     current=currents, silent=silent, late=late,
-                    clamped=tuple(i for i in ids if i not in silent and p[i].clamped),
-                    telemetry=_telemetry(commands, ids), late_telemetry=_telemetry(came_late, ids)))
+                    clamped=tuple(i for i in ids if i not in silent and p[i].clamped)))
             node.report_health(b, scenario.steps, final=True)
             log.info("done")
         return 0
-
-
-def _tau(command: codec.Command | None) -> np.ndarray | None:
-    return None if command is None else command.tau
-
-
-def _telemetry(commands: dict, ids) -> tuple[codec.Telemetry | None, ...]:
-    """The telemetry of each vehicle's command (None: no command), in the order of ``ids``."""
-    return tuple(None if commands[i] is None else commands[i].telemetry for i in ids)
 
 
 def run(args, scenario: Scenario, log) -> int:

@@ -14,17 +14,7 @@ from pathlib import Path
 import pytest
 
 from supervisor.reference import inprocess
-from uuvsim import access, bus, codec, scenario, topics
-
-
-def command(tau, triggered: bool = False) -> codec.Command:
-    """A command of thrust ``tau`` with a plain telemetry (not a trigger unless ``triggered``;
-    no solve: NaN costs)."""
-    import numpy as np  # here: pytest loads this file first, and uuvsim must precede numpy
-
-    return codec.Command(tau=np.asarray(tau, dtype=float), telemetry=codec.Telemetry(
-        triggered, 1, False, 0, 0, False, np.zeros(5), np.zeros(5), np.zeros(2),
-        np.full(3, np.nan)))
+from uuvsim import access, bus, scenario, topics
 
 
 def pytest_addoption(parser):

@@ -13,7 +13,6 @@ import pytest
 import zenoh
 
 from supervisor.run import router as router_cmd
-from tests.conftest import command
 from uuvsim import bus, codec, topics
 
 
@@ -120,9 +119,9 @@ def test_spoofed_and_malformed_messages_are_counted_and_dropped(router):
     with bus.Bus(router, "spoof", "channel", 0) as rx, bus.Bus(router, "spoof", "ocean", 0) as tx:
         rx.subscribe(topics.COMMAND, lambda m, i: got.append((i, m.id)))
         time.sleep(0.5)
-        good = codec.encode("vehicle", 3, 0, command(np.zeros(5)))
-        spoofed = codec.encode("vehicle", 4, 0, command(np.zeros(5)))
-        wrong_role = codec.encode("ocean", 3, 0, command(np.zeros(5)))
+        good = codec.encode("vehicle", 3, 0, codec.Command(tau=np.zeros(5)))
+        spoofed = codec.encode("vehicle", 4, 0, codec.Command(tau=np.zeros(5)))
+        wrong_role = codec.encode("ocean", 3, 0, codec.Command(tau=np.zeros(5)))
         key = tx.keys.key(topics.COMMAND, 3)
         for payload in (good, spoofed, wrong_role, b"garbage"):
             tx.session.put(key, payload)
@@ -144,7 +143,7 @@ def test_a_leaders_key_carries_only_the_leader():
 
 
 def _message(step: int, tau: float = 0.0) -> codec.Message:
-    return codec.decode(codec.encode("vehicle", 1, step, command(np.full(5, tau))))
+    return codec.decode(codec.encode("vehicle", 1, step, codec.Command(tau=np.full(5, tau))))
 
 
 def test_the_mailbox_takes_the_first_valid_message_of_a_sender_and_step():

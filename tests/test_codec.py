@@ -14,24 +14,24 @@ from uuvsim import codec
 rng = np.random.default_rng(0)
 PACKET = codec.Packet(sender=2, sent_step=40, interval=5, eta=rng.normal(size=(16, 5)),
                       nu=rng.normal(size=(15, 5)))
-TELEMETRY = codec.Telemetry(triggered=True, interval=3, fallback=False, budget_hits=2,
-                            rejected_packets=1, lost_link=True, nu_ref=rng.normal(size=5),
-                            disturbance=rng.normal(size=5), solve_ms=np.array([4.2, 0.3]),
-                            costs=np.array([5e-4, 6e-4, np.nan]))
 EXAMPLES = [
     codec.State(eta=rng.normal(size=5), nu=rng.normal(size=5)),
-    codec.Command(tau=rng.normal(size=5), telemetry=TELEMETRY),
+    codec.Command(tau=rng.normal(size=5)),
     codec.Tx(packet=PACKET),
     codec.Tx(packet=None),
     codec.Tx(packet=dataclasses.replace(PACKET, leader=dataclasses.replace(PACKET, sender=0))),
     codec.Inbox(packets=(PACKET, PACKET)),
     codec.Inbox(packets=()),
     codec.Clock(t_s=12.4),
+    codec.Telemetry(triggered=True, interval=3, fallback=False, budget_hits=2, rejected_packets=1,
+                    lost_link=True,
+                    tau=rng.normal(size=5),
+                    nu_ref=rng.normal(size=5), disturbance=rng.normal(size=5),
+                    solve_ms=np.array([4.2, 0.3]), costs=np.array([5e-4, 6e-4, np.nan])),
     codec.PlantTruth(ids=(1, 2), eta=rng.normal(size=(2, 5)), nu=rng.normal(size=(2, 5)),
                      tau=rng.normal(size=(2, 5)), tau_d=rng.normal(size=(2, 5)),
                      current=rng.normal(size=(2, 3)),
-                     silent=(2,), late=(), clamped=(1,), telemetry=(TELEMETRY, None),
-                     late_telemetry=(None, None)),
+                     silent=(2,), late=(), clamped=(1,)),
     codec.ChannelReport(totals=codec.ChannelTotals(sent=10, delivered=8, collided=1),
                         in_flight=3, delivered=(codec.Delivery(0, 1, 3),),
                         events=(codec.LinkEvent(0, 1, 4, "delivered", 3, 12.5, 61.0),
@@ -55,7 +55,7 @@ def test_round_trip(body):
 
 
 def test_equal_sees_a_difference():
-    other = dataclasses.replace(EXAMPLES[1], tau=EXAMPLES[1].tau + 1e-12)
+    other = codec.Command(tau=EXAMPLES[1].tau + 1e-12)
     assert not _equal(EXAMPLES[1], other)
 
 

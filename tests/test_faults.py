@@ -17,7 +17,7 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
-from tests.conftest import command, pid_alive
+from tests.conftest import pid_alive
 from uuvsim import access, bus, codec, scenario, topics
 
 #: Whole-fleet runs: the slow tier (docs/running.md "Tests").
@@ -186,20 +186,23 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
     role = stream.roles[0]
     nan_body = {
         "state": codec.State(eta=np.full(5, np.nan), nu=np.zeros(5)),
-        "cmd": command(np.array([np.inf, 0, 0, 0, 0])),
+        "cmd": codec.Command(tau=np.array([np.inf, 0, 0, 0, 0])),
         "tx": codec.Tx(packet=codec.Packet(envelope_id, 0, 1, np.full((16, 5), np.nan),
                                            np.zeros((15, 5)))),
         "rx": codec.Inbox(packets=(codec.Packet(0, 0, 1, np.full((16, 5), np.nan),
                                                 np.zeros((15, 5))),)),
-        "clock": None, "held": None, "plant": None, "channel": None, "health": None,
-        "control": None,
+        "telemetry": codec.Telemetry(True, 1, False, 0, 0, False, np.full(5, np.nan), np.zeros(5),
+                                     np.zeros(5), np.zeros(2), np.zeros(3)),
+        "clock": None, "plant": None, "channel": None, "health": None, "control": None,
     }[stream.name]
     valid = {"state": codec.State(eta=np.zeros(5), nu=np.zeros(5)),
-             "cmd": command(np.zeros(5)), "tx": codec.Tx(packet=None),
+             "cmd": codec.Command(tau=np.zeros(5)), "tx": codec.Tx(packet=None),
              "rx": codec.Inbox(packets=()),
-             "clock": codec.Clock(t_s=0.0), "held": codec.Clock(t_s=0.0),
+             "telemetry": codec.Telemetry(True, 1, False, 0, 0, False, *[np.zeros(5)] * 3,
+                                          np.zeros(2), np.zeros(3)),
+             "clock": codec.Clock(t_s=0.0),
              "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), (),
-                                       (), (None,), (None,)),
+                                       ()),
              "channel": codec.ChannelReport(codec.ChannelTotals(), 0, ()),
              "health": codec.Health((0,) * len(codec.REJECT_CAUSES)),
              "control": codec.Control("join", 2, 0, "")}[stream.name]
@@ -270,12 +273,11 @@ def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smok
     assert status == 0, err[-2000:]
     s = _summary(out)
     # every garbage message is rejected by each of its receivers: one per key, but the clock's
-    # five pieces reach the leader and the channel, held's every vehicle, and control's the
-    # channel, the ocean and the supervisor
-    assert sent == 90
-    extra_clock, extra_held, extra_control = 1, len(smoke.follower_ids) - 1, 2
-    assert s["rejected_messages"]["total"] == sent + 5 * (extra_clock + extra_held
-                                                          + extra_control), (
+    # five pieces reach the leader, the channel and every vehicle, and control's the channel,
+    # the ocean and the supervisor
+    assert sent == 100
+    extra_clock, extra_control = 1 + len(smoke.follower_ids), 2
+    assert s["rejected_messages"]["total"] == sent + 5 * (extra_clock + extra_control), (
         s["rejected_messages"])
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]

@@ -19,7 +19,7 @@ import zenoh
 
 from supervisor.reference import inprocess
 from supervisor.run.launcher import SESSION_CHECK_S
-from tests.conftest import command, pid_alive, wait_step
+from tests.conftest import pid_alive, wait_step
 from tests.test_faults import _finish, _summary
 from tests.test_integration import RUN_TIMEOUT_S, SAME
 from uuvsim import access, bus, codec, model, scenario, topics
@@ -111,7 +111,7 @@ def test_forgery_is_refused_and_bad_timestamps_are_counted(tmp_path, supervisors
         for step in range(150, 171, 10):
             intruder.put(keys.key(topics.STATE, 1), _state(step))
             intruder.put(keys.key(topics.COMMAND, 1), codec.encode(
-                "vehicle", 1, step, command(np.full(5, 300.0))))
+                "vehicle", 1, step, codec.Command(tau=np.full(5, 300.0))))
         time.sleep(0.5)
     finally:
         intruder.close()
@@ -337,8 +337,8 @@ def test_a_members_absurd_command_is_saturated_not_fatal(tmp_path, supervisors):
     sent: set[int] = set()
 
     def forge(step):
-        return codec.encode("vehicle", 1, step, command(
-            np.array([1e4, 0.0, 0.0, 0.0, 0.0])))
+        return codec.encode("vehicle", 1, step, codec.Command(
+            tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0])))
 
     def attack(s, keys):
         for step in (topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 2):       # pre-placed
@@ -373,7 +373,7 @@ def test_a_members_commands_stamped_ahead_are_early_and_change_nothing(tmp_path,
     def attack(s, keys):
         for step in range(topics.PAUSE_STEP + 1, topics.PAUSE_STEP + 4):
             s.put(keys.key(topics.COMMAND, 1), codec.encode(
-                "vehicle", 1, step, command(np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
+                "vehicle", 1, step, codec.Command(tau=np.array([1e4, 0.0, 0.0, 0.0, 0.0]))),
                 congestion_control=zenoh.CongestionControl.BLOCK)
 
     got = _attack_held_run(supervisors, tmp_path / "ahead", "vehicle-1", attack,
@@ -404,18 +404,19 @@ def test_a_member_cannot_ask_another_vehicles_join(tmp_path, supervisors):
     assert got["followers"]["2"]["membership"] == clean["followers"]["2"]["membership"]
 
 
-def test_a_members_copies_of_its_command_count_once(tmp_path, supervisors):
-    """Issue 21, row 8: 50 copies of one telemetry message counted as 50 broadcasts. The
-    telemetry rides on the command now, and the supervisor counts that of the command the
-    ocean took, which it passes on. With vehicle 1's login, 50 copies of a triggering command
-    of step 0 (already taken, while the run is held at step 1): the ocean rejects them as
-    ``stale``, and the summary is the unattacked run's."""
+def test_a_members_copies_of_its_telemetry_count_once(tmp_path, supervisors):
+    """Issue 21, row 8: 50 copies of one telemetry message counted as 50 broadcasts. With
+    vehicle 1's login, 50 copies of a triggering telemetry of step 0 (already taken, while the
+    run is held at step 1): the supervisor takes one telemetry per vehicle and step, so the
+    summary is the unattacked run's and the 50 are rejected."""
     clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
-    body = codec.encode("vehicle", 1, 0, command(np.zeros(5), triggered=True))
+    body = codec.encode("vehicle", 1, 0, codec.Telemetry(
+        True, 1, False, 0, 0, False, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
+        np.full(3, np.nan)))
 
     def attack(s, keys):
         for _ in range(50):
-            s.put(keys.key(topics.COMMAND, 1), body,
+            s.put(keys.key(topics.TELEMETRY, 1), body,
                   congestion_control=zenoh.CongestionControl.BLOCK)
 
     got = _attack_held_run(supervisors, tmp_path / "copies", "vehicle-1", attack,
@@ -424,7 +425,7 @@ def test_a_members_copies_of_its_command_count_once(tmp_path, supervisors):
     for i, f in clean["followers"].items():
         assert got["followers"][i]["broadcasts"] == f["broadcasts"], i
     rejected = got["rejected_messages"]
-    assert rejected["stale"] == 50 and rejected["total"] == 50, rejected
+    assert rejected["conflicting"] + rejected["duplicate"] == 50
 
 
 #: The steps the attacks that answer messages act on: well inside a 10 s smoke run (50 steps),

@@ -25,10 +25,8 @@ import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread);
 #: 7: Health.rejected by cause, the control stream keyed by its sender; 8: Telemetry.lost_link;
-#: 9: ChannelTotals' medium (offered_s, busy_s, elapsed_s) and medium-access counts;
-#: 10: the telemetry kind folded into Command (Command.telemetry; no Telemetry.tau), and passed on
-#: in PlantTruth (telemetry, late_telemetry).
-SCHEMA_VERSION = 10
+#: 9: ChannelTotals' medium (offered_s, busy_s, elapsed_s) and medium-access counts.
+SCHEMA_VERSION = 9
 #: Largest encoded message sent or accepted (bytes). Zenoh (eclipse-zenoh 1.10.2, loopback)
 #: fragments a message above about 48 KB, and a fragmented one sent with BLOCK through the
 #: router stalled the receiving client's link until the router closed it 5 s later (measured,
@@ -102,6 +100,14 @@ class State:
 
 
 @dataclass(frozen=True)
+class Command:
+    """vehicle i -> ocean: the thrust tau (N, N m, body frame) to hold over step ``step``."""
+
+    KIND: typing.ClassVar[str] = "command"
+    tau: np.ndarray = _array(5)
+
+
+@dataclass(frozen=True)
 class Tx:
     """vehicle/leader j -> channel: its broadcast at step ``step``, or None ("nothing sent")."""
 
@@ -127,43 +133,32 @@ class Clock:
 
 @dataclass(frozen=True)
 class Telemetry:
-    """What vehicle i's controller did at step ``step``, for the supervisor: a part of its
-    :class:`Command`, which the ocean passes on in :class:`PlantTruth` for the commands it took
-    (a stream of its own cost a message per vehicle and step at both ends, and the processes
-    are bound by their messages: docs/results.md "Speed").
+    """vehicle i -> supervisor: what the controller did at step ``step``.
 
     ``triggered``: a trigger step (outer NMPC solved, packet broadcast); ``interval``: the
     current H; ``fallback``: the outer or inner solver failed and the shifted previous solution
-    was used; ``nu_ref``: the outer loop's velocity reference; ``disturbance``: the FESO
-    estimate as a body force (N, N m); ``solve_ms``: outer and inner solve times; ``costs``: at
-    a trigger, [V^1, V^{H*}, V^{H_max}] of rule (20) (NaN: not solved, or not a trigger; inf: a
-    failed solve); ``budget_hits``: the variants of this trigger whose Gauss-Newton iterations
-    were spent before it converged (vehicle.outer); ``rejected_packets``: packets of this
-    step's inbox the vehicle dropped as ones the protocol cannot produce (vehicle.neighbours);
-    ``lost_link``: it held no fresh prediction of anyone it hears (controller.lost_link in
-    force).
+    was used; ``tau``: commanded thrust; ``nu_ref``: the outer loop's velocity reference;
+    ``disturbance``: the FESO estimate as a body force (N, N m); ``solve_ms``: outer and inner
+    solve times; ``costs``: at a trigger, [V^1, V^{H*}, V^{H_max}] of rule (20) (NaN: not
+    solved, or not a trigger; inf: a failed solve); ``budget_hits``: the variants of this
+    trigger whose Gauss-Newton iterations were spent before it converged (vehicle.outer);
+    ``rejected_packets``: packets of this step's inbox the vehicle dropped as ones the protocol
+    cannot produce (vehicle.neighbours); ``lost_link``: it held no fresh prediction of anyone
+    it hears (controller.lost_link in force).
     """
 
+    KIND: typing.ClassVar[str] = "telemetry"
     triggered: bool
     interval: int
     fallback: bool
     budget_hits: int
     rejected_packets: int
     lost_link: bool
+    tau: np.ndarray = _array(5)
     nu_ref: np.ndarray = _array(5)
     disturbance: np.ndarray = _array(5)
     solve_ms: np.ndarray = _array(2)
     costs: np.ndarray = _array(3, finite=False)
-
-
-@dataclass(frozen=True)
-class Command:
-    """vehicle i -> ocean: the thrust tau (N, N m, body frame) to hold over step ``step``, and
-    the controller's report of that step (which the ocean passes on to the supervisor)."""
-
-    KIND: typing.ClassVar[str] = "command"
-    tau: np.ndarray = _array(5)
-    telemetry: Telemetry
 
 
 @dataclass(frozen=True)
@@ -173,10 +168,7 @@ class PlantTruth:
     Rows follow ``ids``. ``tau`` is the thrust applied over step ``step`` and ``tau_d`` the
     total disturbance then, as the nominal model sees it (body frame, N and N m); ``current``
     the ocean current at each vehicle then (NED, m/s); ``clamped`` the vehicles whose command
-    for the step the thrusters saturated at tau_max. ``telemetry``: the :class:`Telemetry` of
-    each vehicle's command of step ``step`` that the ocean took (None: none was taken); in real
-    time ``late_telemetry`` that of the commands of step ``step`` - 1 that came after that
-    step's tick (whether applied or not: their broadcasts went out), else all None.
+    for the step the thrusters saturated at tau_max.
     """
 
     KIND: typing.ClassVar[str] = "plant"
@@ -191,8 +183,6 @@ class PlantTruth:
     silent: tuple[int, ...]
     late: tuple[int, ...]
     clamped: tuple[int, ...]
-    telemetry: tuple[Telemetry | None, ...]
-    late_telemetry: tuple[Telemetry | None, ...]
 
 
 @dataclass(frozen=True)
@@ -305,7 +295,7 @@ class Control:
 
 
 KINDS: dict[str, type] = {cls.KIND: cls for cls in
-                          (State, Command, Tx, Inbox, Clock, PlantTruth,
+                          (State, Command, Tx, Inbox, Clock, Telemetry, PlantTruth,
                            ChannelReport, Health, Control)}
 
 

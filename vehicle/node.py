@@ -2,12 +2,11 @@
 
 Per step k it waits for ``state/i`` and ``rx/i`` of step k (messages stamped far ahead are
 rejected: uuvsim.node.StepWindow), runs
-:meth:`vehicle.controller.DrmpcController.step`, and publishes ``cmd/i`` (its thrust, and the
-step's telemetry) and ``tx/i`` (its packet, or an explicit "nothing sent"). The ocean's step
-comes with ``state/i`` (stamped with it), and while the ocean holds the clock, on ``held``.
-Started with ``--join`` (a restart), or after it fell behind (the ocean's step went past its
-own: it was stopped, or too slow), it asks the ocean for the step to join at and starts there
-from its true state.
+:meth:`vehicle.controller.DrmpcController.step`, and publishes ``cmd/i`` (its thrust),
+``tx/i`` (its packet, or an explicit "nothing sent") and ``telemetry/i``. Started with
+``--join`` (a restart), or after it fell behind (the ocean's clock went past its step: it was
+stopped, or too slow), it asks the ocean for the step to join at and starts there from its
+true state.
 """
 
 from __future__ import annotations
@@ -33,21 +32,18 @@ def run(args, scenario: Scenario, log) -> int:
     stop = node.Stopper(args.supervisor_pid)
     window = node.StepWindow(scenario, args.start_step)
 
-    def on_state(m, _i) -> str | None:
-        window.on_clock(m.step)     # the ocean has begun step m.step
-        return mailbox.offer(topics.STATE, i, m)
-
-    def on_held(m, _i) -> None:
+    def on_clock(m, _i) -> None:
         window.on_clock(m.step)
         mailbox.notify()
 
     with node.connect(args, ROLE, i, log) as b:
         if args.realtime:    # packets that come late are taken in the next step
             mailbox.accept_late(topics.INBOX)
-        b.subscribe(topics.STATE, on_state, ident=i, steps=window)
+        b.subscribe(topics.STATE, lambda m, _i: mailbox.offer(topics.STATE, i, m),
+                    ident=i, steps=window)
         b.subscribe(topics.INBOX, lambda m, _i: mailbox.offer(topics.INBOX, i, m),
                     ident=i, steps=window)
-        b.subscribe(topics.HELD, on_held)
+        b.subscribe(topics.CLOCK, on_clock)
         b.watch_alive(live.on_change)
         b.declare_alive()
         k = node.join(b, i, log, topics.RESTARTED) if args.join else args.start_step
@@ -94,12 +90,14 @@ def run(args, scenario: Scenario, log) -> int:
             if out.rejected_packets:    # vehicle.neighbours: not a plan any neighbour flies
                 b.reject("implausible", topics.INBOX.name, f"{out.rejected_packets} neighbour "
                          f"packet(s) at step {k}", count=out.rejected_packets)
-            b.publish(topics.COMMAND, i, k, codec.Command(tau=out.tau, telemetry=codec.Telemetry(
+            b.publish(topics.COMMAND, i, k, codec.Command(tau=out.tau))
+            b.publish(topics.TX, i, k, codec.Tx(packet=out.packet))
+            b.publish(topics.TELEMETRY, i, k, codec.Telemetry(
                 triggered=out.triggered, interval=out.interval, fallback=out.fallback,
                 budget_hits=out.budget_hits, rejected_packets=out.rejected_packets,
-                lost_link=out.lost_link, nu_ref=out.nu_ref, disturbance=out.disturbance,
-                solve_ms=np.array(out.solve_ms), costs=out.costs)))
-            b.publish(topics.TX, i, k, codec.Tx(packet=out.packet))
+                lost_link=out.lost_link,
+                tau=out.tau, nu_ref=out.nu_ref,
+                disturbance=out.disturbance, solve_ms=np.array(out.solve_ms), costs=out.costs))
             node.report_health(b, k)
             k += 1
         node.report_health(b, k, final=True)

@@ -1,6 +1,6 @@
-"""What the supervisor hears of a run through the processes (``plant``, with the telemetry of
-the commands the ocean took, ``control``, ``channel`` and ``health``), put in step order for the
-summary, the series and the recording (Collector), and the one-line live display (Progress)."""
+"""What the supervisor hears of a run through the processes (``plant``, ``telemetry``,
+``control``, ``channel`` and ``health``), put in step order for the summary, the series and the
+recording (Collector), and the one-line live display (Progress)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from supervisor.results import summary as summary_mod
 from supervisor.results.recording import Recorder
 from supervisor.results.series import SeriesWriter
-from uuvsim import codec, membership, topics
+from uuvsim import codec, membership, node, topics
 from uuvsim.membership import Change
 from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
@@ -39,29 +39,55 @@ class Collector:
     #: so that a restarted vehicle's incarnations add up.
     rejected_by: dict[tuple[str, str], tuple[int, ...]] = field(default_factory=dict)
     cpu_by: dict[str, float] = field(default_factory=dict)
+    #: Telemetry waiting for its step's plant message, and the silent set of drained steps: a
+    #: step's telemetry counts only if the ocean applied that vehicle's command (a vehicle
+    #: dropped for a hang may still publish the steps it was too late for).
+    pending: dict[int, list] = field(default_factory=dict)
+    silent_at: dict[int, frozenset] = field(default_factory=dict)
+    #: False in real time: a late command is applied a step later, and its broadcast went out.
+    lockstep: bool = True
     #: Departures and joins announced by the ocean.
     membership: list[Change] = field(default_factory=list)
-    #: What the supervisor itself rejected, by cause (its bus's).
+    #: What the supervisor itself rejected, by cause (its bus's, and the telemetry below).
     own_rejected: dict[str, int] = field(
         default_factory=lambda: dict.fromkeys(codec.REJECT_CAUSES, 0))
+    #: Step -> vehicle -> the digest of its telemetry taken for that step: one per vehicle and
+    #: step. A second copy (a member's bug, or a process taken over: 50 copies used to count
+    #: 50 broadcasts) is dropped as a ``duplicate`` or ``conflicting``.
+    telemetry_seen: dict[int, dict[int, bytes]] = field(default_factory=dict)
+    #: The newest step of the ocean's plant messages: telemetry stamped beyond it by more than
+    #: node.StepWindow's lead is ``early``, and not kept (memory stays bounded). Telemetry of
+    #: step k answers state k, out only after plant k - 1, but Zenoh orders each sender's
+    #: messages, not those of different senders: this process heard telemetry k before plant
+    #: k - 3 (its callbacks wait on its lock).
+    newest_plant: int = -1
 
     def __post_init__(self):
         self.path = ReferencePath(self.scenario.leader)
+        self.lead = node.StepWindow(self.scenario, 0).lead
 
-    def on_plant(self, m: codec.Message, _i) -> str | None:
-        p = m.body
-        rows = (p.eta, p.nu, p.tau, p.tau_d, p.current, p.telemetry, p.late_telemetry)
-        if any(len(r) != len(p.ids) for r in rows):
-            return "malformed"
+    def on_plant(self, m: codec.Message, _i) -> None:
         with self.lock:
+            self.newest_plant = max(self.newest_plant, m.step)
             if m.step >= self.next_step:
-                self.plants[m.step] = p
+                self.plants[m.step] = m.body
+
+    def on_telemetry(self, m: codec.Message, i: int) -> str | None:
+        with self.lock:
+            if m.step > self.newest_plant + self.lead:
+                return "early"
+            seen = self.telemetry_seen.setdefault(m.step, {})
+            if i in seen:
+                return "duplicate" if seen[i] == m.digest else "conflicting"
+            seen[i] = m.digest
+            if m.step in self.silent_at:
+                self._telemetry(m.step, i, m.body)
+            elif m.step >= self.next_step:
+                self.pending.setdefault(m.step, []).append((i, m.body))
         return None
 
-    def _telemetry(self, k: int, i: int, t: codec.Telemetry) -> None:
-        """Vehicle i's telemetry of step k: that of a command the ocean took (the one a member
-        that sends several got applied, whatever it sent)."""
-        if i not in self.builder.broadcasts:
+    def _telemetry(self, k: int, i: int, t) -> None:
+        if (self.lockstep and i in self.silent_at[k]) or i not in self.builder.broadcasts:
             return
         self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms),
                                    t.budget_hits, t.rejected_packets, t.lost_link)
@@ -114,11 +140,11 @@ class Collector:
                 etas = {i: p.eta[n] for n, i in enumerate(p.ids)}
                 currents = {i: p.current[n] for n, i in enumerate(p.ids)}
                 errors = self.builder.add_step(k, etas, eta0, currents, p.silent, p.clamped)
-                for i, t, late in zip(p.ids, p.telemetry, p.late_telemetry, strict=True):
-                    if t is not None:
-                        self._telemetry(k, i, t)
-                    if late is not None and k > 0:   # real time: of step k - 1, in after its tick
-                        self._telemetry(k - 1, i, late)
+                self.silent_at[k] = frozenset(p.silent)
+                self.silent_at.pop(k - 2000, None)
+                self.telemetry_seen.pop(k - 2000, None)
+                for i, t in self.pending.pop(k, []):
+                    self._telemetry(k, i, t)
                 for i in p.late:
                     self.builder.deadline_misses[i] += 1
                 truth = {i: (p.eta[n], p.nu[n], p.tau[n], p.tau_d[n], p.current[n])

@@ -103,7 +103,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     status = 0
     recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
     collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder,
-                          SeriesWriter(scenario))
+                          SeriesWriter(scenario), lockstep=realtime is None)
     progress = Progress(scenario)
     if realtime is not None:
         deadline_s = min(deadline_s, scenario.dt_s / realtime)  # nobody waits past a tick
@@ -119,6 +119,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
         with bus.Bus(endpoint, run_id, "supervisor", 0, login,
                      bus.Tls(*options.tls) if options.tls else None) as b:
             b.subscribe(topics.PLANT, collector.on_plant)
+            b.subscribe(topics.TELEMETRY, collector.on_telemetry)
             b.subscribe(topics.CHANNEL, collector.on_channel)
             b.subscribe(topics.HEALTH, collector.on_health)
             b.subscribe(topics.CONTROL, collector.on_control)
