@@ -1,6 +1,7 @@
 """The ocean process: owns every true plant and the clock, and paces the lockstep.
 
-Per step k: publish ``clock`` and ``state/i`` for every follower; wait for ``cmd/i`` of step k
+Per step k: publish ``clock`` and ``state/i`` for every follower (the vehicles learn the step
+from it); wait for ``cmd/i`` of step k
 from every member vehicle (wall-clock deadline), integrating each vehicle's plant as soon as
 its command is in (the others are still computing), and the silent ones at the end; publish
 ``plant`` (the truth of step k, for the supervisor). A vehicle without a command for step k is
@@ -18,7 +19,8 @@ rejoins does not depend on how long its process takes to start. In real time not
 
 Faults land on exact steps: the ocean holds the clock at every step of ``--hold-at`` (the
 supervisor's scheduled faults) and of the ``fault`` queries (faults given from the terminal),
-before publishing that step, until the supervisor says ``done`` on ``control``.
+before publishing that step, until the supervisor says ``done`` on ``control``; while it holds,
+it repeats its last step on ``held``.
 
 Membership (lockstep): a vehicle whose process exits leaves at once (its session closes); one
 that is alive but misses the deadline is dropped, and takes part again only when it asks to
@@ -40,8 +42,8 @@ from uuvsim import bus, codec, membership, node, topics
 from uuvsim.scenario import Scenario
 
 ROLE = "ocean"
-#: While it holds the clock, the ocean repeats its last clock this often (s): a vehicle whose
-#: session was reset during a hang learns from it that it fell behind.
+#: While it holds the clock, the ocean repeats its last step on ``held`` this often (s): a
+#: vehicle whose session was reset during a hang learns from it that it fell behind.
 CLOCK_REPEAT_S = 0.5
 
 
@@ -141,14 +143,14 @@ class Ocean:
     # --- the clock ----------------------------------------------------------------------------
 
     def hold(self, until, k: int, timeout_s: float | None = node.START_TIMEOUT_S) -> bool:
-        """Waits for ``until()``, repeating the last clock; False after the timeout (None: no
-        timeout)."""
+        """Waits for ``until()``, repeating the last step on ``held``; False after the timeout
+        (None: no timeout)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not self.mailbox.wait(until, CLOCK_REPEAT_S):
             if deadline is not None and time.monotonic() > deadline:
                 return False
             if k > self.args.start_step:
-                self.b.publish(topics.CLOCK, None, k - 1,
+                self.b.publish(topics.HELD, None, k - 1,
                                codec.Clock(t_s=(k - 1) * self.scenario.dt_s))
         return True
 

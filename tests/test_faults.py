@@ -193,14 +193,15 @@ def _garbage(stream: topics.Stream, ident: int | None) -> list[bytes]:
                                                 np.zeros((15, 5))),)),
         "telemetry": codec.Telemetry(True, 1, False, 0, 0, False, np.full(5, np.nan), np.zeros(5),
                                      np.zeros(5), np.zeros(2), np.zeros(3)),
-        "clock": None, "plant": None, "channel": None, "health": None, "control": None,
+        "clock": None, "held": None, "plant": None, "channel": None, "health": None,
+        "control": None,
     }[stream.name]
     valid = {"state": codec.State(eta=np.zeros(5), nu=np.zeros(5)),
              "cmd": codec.Command(tau=np.zeros(5)), "tx": codec.Tx(packet=None),
              "rx": codec.Inbox(packets=()),
              "telemetry": codec.Telemetry(True, 1, False, 0, 0, False, *[np.zeros(5)] * 3,
                                           np.zeros(2), np.zeros(3)),
-             "clock": codec.Clock(t_s=0.0),
+             "clock": codec.Clock(t_s=0.0), "held": codec.Clock(t_s=0.0),
              "plant": codec.PlantTruth((1,), *[np.zeros((1, 5))] * 4, np.zeros((1, 3)), (), (),
                                        ()),
              "channel": codec.ChannelReport(codec.ChannelTotals(), 0, ()),
@@ -273,11 +274,12 @@ def test_fuzzer_changes_nothing_but_the_reject_count(tmp_path, supervisors, smok
     assert status == 0, err[-2000:]
     s = _summary(out)
     # every garbage message is rejected by each of its receivers: one per key, but the clock's
-    # five pieces reach the leader, the channel and every vehicle, and control's the channel,
-    # the ocean and the supervisor
-    assert sent == 100
-    extra_clock, extra_control = 1 + len(smoke.follower_ids), 2
-    assert s["rejected_messages"]["total"] == sent + 5 * (extra_clock + extra_control), (
+    # five pieces reach the leader and the channel, held's every vehicle, and control's the
+    # channel, the ocean and the supervisor
+    assert sent == 105
+    extra_clock, extra_held, extra_control = 1, len(smoke.follower_ids) - 1, 2
+    assert s["rejected_messages"]["total"] == sent + 5 * (extra_clock + extra_held
+                                                          + extra_control), (
         s["rejected_messages"])
     assert s["trajectory_sha256"] == clean["trajectory_sha256"]
     assert s["followers"] == clean["followers"]

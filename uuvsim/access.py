@@ -4,8 +4,8 @@ Every process of a run logs in to the router with its own user name and a passwo
 run (Zenoh user-password authentication), and the router's access control list (default deny)
 lets each user put only on its own streams (docs/architecture.md section 5):
 
-- ``ocean``: ``state/*``, ``clock``, ``plant``, ``control/ocean/0`` (membership announcements);
-  answers the ``join``, ``hold`` and ``fault`` queries;
+- ``ocean``: ``state/*``, ``clock``, ``held``, ``plant``, ``control/ocean/0`` (membership
+  announcements); answers the ``join``, ``hold`` and ``fault`` queries;
 - ``leader``: ``tx/0``; ``channel``: ``rx/*``, ``channel``;
 - ``vehicle-<i>``: ``cmd/<i>``, ``tx/<i>``, ``telemetry/<i>``; asks ``join/<i>`` (its own only);
 - ``supervisor``: ``control/supervisor/0``; answers ``supervisor``, asks ``hold`` and
@@ -203,8 +203,8 @@ def acl(run: str, ids, routers: list[str] = (), linked: bool = False) -> dict:
         return allow(["ingress"], ["query"], list(names))
 
     s = topics
-    grant("ocean", *speaks("ocean", 0, [f"{s.STATE.name}/*", s.CLOCK.name, s.PLANT.name,
-                                        f"{s.CONTROL.name}/ocean/0"]),
+    grant("ocean", *speaks("ocean", 0, [f"{s.STATE.name}/*", s.CLOCK.name, s.HELD.name,
+                                        s.PLANT.name, f"{s.CONTROL.name}/ocean/0"]),
           answers(f"{s.JOIN_QUERY}/*", s.HOLD_QUERY, s.FAULT_QUERY))
     grant("leader", *speaks("leader", 0, [f"{s.TX.name}/0"]))
     grant("channel", *speaks("channel", 0, [f"{s.INBOX.name}/*", s.CHANNEL.name]))

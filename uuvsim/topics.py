@@ -35,7 +35,13 @@ COMMAND = Stream("cmd", codec.Command, ("vehicle",), True)
 TX = Stream("tx", codec.Tx, ("vehicle", "leader"), True)
 INBOX = Stream("rx", codec.Inbox, ("channel",), True)
 TELEMETRY = Stream("telemetry", codec.Telemetry, ("vehicle",), True)
+#: The step the ocean has begun, every step (the leader and the channel pace themselves by it;
+#: a vehicle learns the ocean's step from its ``state/i``, stamped with it).
 CLOCK = Stream("clock", codec.Clock, ("ocean",), False)
+#: While the ocean holds the clock (a fault, a restart), its last step, repeated every
+#: ``ocean.node.CLOCK_REPEAT_S``: a vehicle whose session was reset during a hang, and so missed
+#: the states since, learns from it that it fell behind. Nothing is sent on it otherwise.
+HELD = Stream("held", codec.Clock, ("ocean",), False)
 PLANT = Stream("plant", codec.PlantTruth, ("ocean",), False)
 CHANNEL = Stream("channel", codec.ChannelReport, ("channel",), False)
 #: Every process's running count of rejected messages, under its own role and id.
@@ -52,7 +58,7 @@ CONTROL = Stream("control", codec.Control, ("supervisor", "ocean"), False, by_se
 #: ``value``; the cause in ``text``).
 FAULT_DONE, INCARNATION = "done", "incarnation"
 ANNOUNCE_LEFT, ANNOUNCE_JOIN = "left", "join"
-STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, PLANT, CHANNEL, HEALTH, CONTROL)
+STREAMS = (STATE, COMMAND, TX, INBOX, TELEMETRY, CLOCK, HELD, PLANT, CHANNEL, HEALTH, CONTROL)
 _BY_NAME = {s.name: s for s in STREAMS}
 #: Liveliness tokens: ``uuvf/<run>/alive/<role>/<id>/<incarnation>``.
 ALIVE = "alive"

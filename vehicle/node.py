@@ -3,10 +3,11 @@
 Per step k it waits for ``state/i`` and ``rx/i`` of step k (messages stamped far ahead are
 rejected: uuvsim.node.StepWindow), runs
 :meth:`vehicle.controller.DrmpcController.step`, and publishes ``cmd/i`` (its thrust),
-``tx/i`` (its packet, or an explicit "nothing sent") and ``telemetry/i``. Started with
-``--join`` (a restart), or after it fell behind (the ocean's clock went past its step: it was
-stopped, or too slow), it asks the ocean for the step to join at and starts there from its
-true state.
+``tx/i`` (its packet, or an explicit "nothing sent") and ``telemetry/i``. The ocean's step
+comes with ``state/i`` (stamped with it), and while the ocean holds the clock, on ``held``.
+Started with ``--join`` (a restart), or after it fell behind (the ocean's step went past its
+own: it was stopped, or too slow), it asks the ocean for the step to join at and starts there
+from its true state.
 """
 
 from __future__ import annotations
@@ -32,18 +33,21 @@ def run(args, scenario: Scenario, log) -> int:
     stop = node.Stopper(args.supervisor_pid)
     window = node.StepWindow(scenario, args.start_step)
 
-    def on_clock(m, _i) -> None:
+    def on_state(m, _i) -> str | None:
+        window.on_clock(m.step)     # the ocean has begun step m.step
+        return mailbox.offer(topics.STATE, i, m)
+
+    def on_held(m, _i) -> None:
         window.on_clock(m.step)
         mailbox.notify()
 
     with node.connect(args, ROLE, i, log) as b:
         if args.realtime:    # packets that come late are taken in the next step
             mailbox.accept_late(topics.INBOX)
-        b.subscribe(topics.STATE, lambda m, _i: mailbox.offer(topics.STATE, i, m),
-                    ident=i, steps=window)
+        b.subscribe(topics.STATE, on_state, ident=i, steps=window)
         b.subscribe(topics.INBOX, lambda m, _i: mailbox.offer(topics.INBOX, i, m),
                     ident=i, steps=window)
-        b.subscribe(topics.CLOCK, on_clock)
+        b.subscribe(topics.HELD, on_held)
         b.watch_alive(live.on_change)
         b.declare_alive()
         k = node.join(b, i, log, topics.RESTARTED) if args.join else args.start_step
