@@ -137,16 +137,16 @@ class FleetPlant:
         asked = np.asarray(tau, dtype=float)
         tau = asked.clip(-self.tau_max, self.tau_max)
         p.clamped = bool((tau != asked).any())
-        nu = p.state[model.DOF:]
+        nu = p.state[model.DOF:].tolist()      # the model's formulas on floats
         force = self.disturbance(p, t0)
         force0 = force(0.0, p.state)
         current = None if self.current is None else self.current.in_plant(t0)
         if current is None:
-            true_acc = np.array(model.kinetics(nu.tolist(), tau.tolist(), p.params, force0))
+            true_acc = np.array(model.kinetics(nu, tau.tolist(), p.params, force0))
         else:
             true_acc = np.array(model.derivative(p.state.tolist(), tau.tolist(), p.params,
                                                  force0, current)[model.DOF:])
-        nominal_h = np.array(model.coriolis_damping(nu.tolist(), model.NOMINAL))
+        nominal_h = np.array(model.coriolis_damping(nu, model.NOMINAL))
         p.tau_equivalent = np.asarray(model.NOMINAL.mass) * true_acc + nominal_h - tau
         if p.still_water_step is not None:
             p.state = p.still_water_step(p.state, tau, t0)
