@@ -41,3 +41,22 @@ def test_a_layer_that_imports_upwards_breaks_the_contract(tmp_path):
     run = _lint(tmp_path)
     assert run.returncode != 0
     assert "uuvsim.upwards -> vehicle.controller" in run.stdout
+
+
+#: A run of ``supervisor up`` in this process, then whether rerun was imported by it.
+_UP_THEN_RERUN = ("import sys; from supervisor.run import cli\n"
+                  "try:\n    cli.main(['up', '--in-process', '--duration', '0.4', *sys.argv[1:]])\n"
+                  "except SystemExit as done:\n    assert done.code == 0, done.code\n"
+                  "print('rerun' in sys.modules)")
+
+
+@pytest.mark.parametrize("record", [False, True])
+def test_only_a_run_that_records_imports_rerun(tmp_path, record):
+    """rerun's import costs about 0.45 s of CPU (supervisor.run.launcher._recorder), which a
+    run with --no-record (most tests, most sweeps) does not pay; one that records does."""
+    args = ["--out", str(tmp_path / "run")] + ([] if record else ["--no-record"])
+    done = subprocess.run([sys.executable, "-c", _UP_THEN_RERUN, *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == str(record)
+    assert (tmp_path / "run" / "run.rrd").exists() == record

@@ -25,6 +25,7 @@ def _up(out, *args):
                           capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr[-2000:]
     assert not (out / "run.rrd").exists()                  # --no-record records nothing
+    assert "open the recording" not in done.stdout and "no recording" in done.stdout
     return json.loads((out / "summary.json").read_text()), pq.read_table(out / "series.parquet")
 
 

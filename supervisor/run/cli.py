@@ -206,7 +206,10 @@ def cmd_up(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     except launcher.RunFolderError as err:
         p.exit(2, f"{p.prog}: error: --out {err}\n")
     print(summary.table(result))
-    print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
+    if options.record:
+        print(f"run folder: {out_dir}  (open the recording with: rerun {out_dir / 'run.rrd'})")
+    else:
+        print(f"run folder: {out_dir}  (no recording: --no-record)")
     return status
 
 

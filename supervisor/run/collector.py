@@ -9,14 +9,17 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from supervisor.results import summary as summary_mod
-from supervisor.results.recording import Recorder
 from supervisor.results.series import SeriesWriter
 from uuvsim import codec, membership, node, topics
 from uuvsim.membership import Change
 from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
+
+if TYPE_CHECKING:   # rerun is imported only for a run that records (supervisor.run.launcher)
+    from supervisor.results.recording import Recorder
 
 #: How often the live display prints when stderr is not a terminal (s).
 PROGRESS_EVERY_S = 2.0

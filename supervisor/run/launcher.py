@@ -23,7 +23,6 @@ from pathlib import Path
 
 from supervisor.reference import inprocess
 from supervisor.results import summary as summary_mod
-from supervisor.results.recording import Recorder
 from supervisor.results.series import SeriesWriter
 from supervisor.run.collector import Collector, Progress
 from supervisor.run.fleet import OWNER, Fleet, credentials_dir, register, remove_stale_secrets
@@ -38,9 +37,20 @@ log = logging.getLogger("supervisor")
 SESSION_CHECK_S = 2.0
 
 
+def _recorder(out_dir: Path, scenario: Scenario, run_id: str, record: bool):
+    """The run's Recorder (``out_dir/run.rrd``), or None for a run without a recording. rerun
+    is imported here, not with this module: its import takes about 0.45 s of CPU, which a run
+    without a recording (most of the tests, sweeps with ``--no-record``) need not spend."""
+    if not record:
+        return None
+    from supervisor.results.recording import Recorder
+
+    return Recorder(out_dir / "run.rrd", scenario, run_id)
+
+
 def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threading.Event,
                    record: bool = True) -> dict:
-    recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
+    recorder = _recorder(out_dir, scenario, run_id, record)
     progress = Progress(scenario)
     series = SeriesWriter(scenario)
     broadcasts = {i: 0 for i in scenario.follower_ids}
@@ -101,7 +111,7 @@ def run_processes(scenario: Scenario, scenario_path: Path, out_dir: Path, run_id
     else:
         endpoint = connect
     status = 0
-    recorder = Recorder(out_dir / "run.rrd", scenario, run_id) if record else None
+    recorder = _recorder(out_dir, scenario, run_id, record)
     collector = Collector(scenario, summary_mod.SummaryBuilder(scenario, "processes"), recorder,
                           SeriesWriter(scenario), lockstep=realtime is None)
     progress = Progress(scenario)
