@@ -3,6 +3,7 @@ import-linter from the contract in ``.importlinter``."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -43,20 +44,37 @@ def test_a_layer_that_imports_upwards_breaks_the_contract(tmp_path):
     assert "uuvsim.upwards -> vehicle.controller" in run.stdout
 
 
-#: A run of ``supervisor up`` in this process, then whether rerun was imported by it.
-_UP_THEN_RERUN = ("import sys; from supervisor.run import cli\n"
-                  "try:\n    cli.main(['up', '--in-process', '--duration', '0.4', *sys.argv[1:]])\n"
-                  "except SystemExit as done:\n    assert done.code == 0, done.code\n"
-                  "print('rerun' in sys.modules)")
+#: A run of ``supervisor up`` in this process, then which of rerun and casadi it imported.
+_UP_THEN_MODULES = ("import json, sys; from supervisor.run import cli\n"
+                    "try:\n    cli.main(['up', '--duration', '0.4', *sys.argv[1:]])\n"
+                    "except SystemExit as done:\n    assert done.code == 0, done.code\n"
+                    "print(json.dumps({m: m in sys.modules for m in ('rerun', 'casadi')}))")
+
+
+def _up_then_modules(supervisors, out: Path, *args: str) -> dict[str, bool]:
+    p = subprocess.Popen([sys.executable, "-c", _UP_THEN_MODULES, "--out", str(out), *args],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    supervisors.started.append((p, out))     # its children are ended by PID if it fails
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr[-2000:]
+    return json.loads(stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.parametrize("record", [False, True])
-def test_only_a_run_that_records_imports_rerun(tmp_path, record):
+def test_only_a_run_that_records_imports_rerun(tmp_path, supervisors, record):
     """rerun's import costs about 0.45 s of CPU (supervisor.run.launcher._recorder), which a
     run with --no-record (most tests, most sweeps) does not pay; one that records does."""
-    args = ["--out", str(tmp_path / "run")] + ([] if record else ["--no-record"])
-    done = subprocess.run([sys.executable, "-c", _UP_THEN_RERUN, *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip().splitlines()[-1] == str(record)
-    assert (tmp_path / "run" / "run.rrd").exists() == record
+    out = tmp_path / "run"
+    imported = _up_then_modules(supervisors, out, "--in-process",
+                                *([] if record else ["--no-record"]))
+    assert imported["rerun"] == record
+    assert (out / "run.rrd").exists() == record
+
+
+@pytest.mark.slow
+def test_the_supervisor_of_a_run_through_the_processes_imports_no_controller(tmp_path,
+                                                                             supervisors):
+    """Through the processes the controllers (and casadi) are the vehicles': the supervisor,
+    whose start every child waits for, does not import them."""
+    imported = _up_then_modules(supervisors, tmp_path / "run", "--no-record")
+    assert imported == {"rerun": False, "casadi": False}

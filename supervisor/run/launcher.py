@@ -21,7 +21,6 @@ import threading
 import time
 from pathlib import Path
 
-from supervisor.reference import inprocess
 from supervisor.results import summary as summary_mod
 from supervisor.results.series import SeriesWriter
 from supervisor.run.collector import Collector, Progress
@@ -50,6 +49,10 @@ def _recorder(out_dir: Path, scenario: Scenario, run_id: str, record: bool):
 
 def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threading.Event,
                    record: bool = True) -> dict:
+    # imported here: the controllers' modules (casadi among them) are the supervisor's only
+    # for an in-process run; through the processes they are the vehicles'
+    from supervisor.reference import inprocess
+
     recorder = _recorder(out_dir, scenario, run_id, record)
     progress = Progress(scenario)
     series = SeriesWriter(scenario)
