@@ -1,5 +1,6 @@
 """The layout's rules (docs/architecture.md, "Layout"): the import rule, checked by
-import-linter from the contract in ``.importlinter``."""
+import-linter from the contract in ``.importlinter``; and what a supervisor imports at its
+start (rerun only for a run that records, the controllers only for an in-process run)."""
 
 from __future__ import annotations
 

@@ -20,6 +20,7 @@ import shutil
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from supervisor.results import summary as summary_mod
 from supervisor.results.series import SeriesWriter
@@ -30,13 +31,17 @@ from uuvsim import access, bus, codec, node, topics
 from uuvsim import scenario as scenario_mod
 from uuvsim.scenario import Scenario
 
+if TYPE_CHECKING:   # imported by _recorder, for a run that records
+    from supervisor.results.recording import Recorder
+
 log = logging.getLogger("supervisor")
 #: How often the supervisor lists the sessions on its router (s); one that is none of the
 #: run's processes is reported at the first look (SessionWatch).
 SESSION_CHECK_S = 2.0
 
 
-def _recorder(out_dir: Path, scenario: Scenario, run_id: str, record: bool):
+def _recorder(out_dir: Path, scenario: Scenario, run_id: str,
+              record: bool) -> Recorder | None:
     """The run's Recorder (``out_dir/run.rrd``), or None for a run without a recording. rerun
     is imported here, not with this module: its import takes about 0.45 s of CPU, which a run
     without a recording (most of the tests, sweeps with ``--no-record``) need not spend."""
