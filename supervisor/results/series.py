@@ -26,7 +26,6 @@ run's (they are in ``summary.json``).
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -47,11 +46,16 @@ class SeriesWriter:
 
     def __init__(self, scenario: Scenario):
         self.dt = scenario.dt_s
-        self._plant: list[tuple[int, int, list[float], bool, bool]] = []
+        # Rows are tuples of numbers (and float arrays), not lists: the garbage collector stops
+        # tracking such a tuple at its first pass, so a long run's rows (about 40 objects a step
+        # in sim2) do not make every full collection scan them all (with lists, an in-process
+        # sim2 run's last full collections took over 100 ms each, inside a vehicle's trigger).
+        self._plant: list[tuple[int, int, tuple[float, ...], bool, bool]] = []
         self._leader: list[tuple[int, np.ndarray]] = []
-        self._control: dict[tuple[int, int], tuple[bool, int, bool, list[float], bool]] = {}
-        #: (step, receiver) -> [(sender, delay in steps), ...] delivered into that inbox.
-        self._received: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
+        self._control: dict[tuple[int, int],
+                            tuple[bool, int, bool, tuple[float | None, ...], bool]] = {}
+        #: (step, receiver) -> ((sender, delay in steps), ...) delivered into that inbox.
+        self._received: dict[tuple[int, int], tuple[tuple[int, int], ...]] = {}
 
     def add_plant(self, k: int, eta0: np.ndarray, truth: dict, errors: dict[int, float],
                   silent=(), late=()) -> None:
@@ -59,8 +63,8 @@ class SeriesWriter:
         self._leader.append((k, np.asarray(eta0, dtype=float)))
         for i in sorted(truth):
             eta, nu, tau, tau_d, current = truth[i]
-            values = [*map(float, eta), *map(float, nu), *map(float, tau), float(errors[i]),
-                      *map(float, current), *map(float, tau_d)]
+            values = (*map(float, eta), *map(float, nu), *map(float, tau), float(errors[i]),
+                      *map(float, current), *map(float, tau_d))
             self._plant.append((k, i, values, i in silent, i in late))
 
     def add_control(self, k: int, i: int, triggered: bool, interval: int, fallback: bool,
@@ -69,15 +73,16 @@ class SeriesWriter:
         ``costs``: [V^1, V^{H*}, V^{H_max}], NaN where not solved; ``lost_link``: it flew on
         its lost-link behaviour."""
         self._control[(k, i)] = (bool(triggered), int(interval), bool(fallback),
-                                 [*map(float, nu_ref), *map(float, disturbance),
-                                  *(None if math.isnan(c) else float(c) for c in costs)],
+                                 (*map(float, nu_ref), *map(float, disturbance),
+                                  *(None if math.isnan(c) else float(c) for c in costs)),
                                  bool(lost_link))
 
     def add_deliveries(self, k: int, deliveries) -> None:
         """The packets (codec.Delivery: sender, receiver, delay) delivered into the inboxes of
         step k."""
         for d in deliveries:
-            self._received[(k, int(d.receiver))].append((int(d.sender), int(d.delay)))
+            key = (k, int(d.receiver))
+            self._received[key] = (*self._received.get(key, ()), (int(d.sender), int(d.delay)))
 
     def table(self) -> pa.Table:
         rows = sorted([(k, LEADER_ID, eta0) for k, eta0 in self._leader]
