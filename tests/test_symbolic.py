@@ -80,8 +80,18 @@ def test_a_function_is_compiled_once_then_loaded_from_the_cache(fresh_cache, mon
     def compile_again(*_):
         raise AssertionError("compiled again")
     monkeypatch.setattr(symbolic, "_compile", compile_again)
+    monkeypatch.setattr(symbolic, "_source", compile_again)     # nor its C generated
     assert symbolic.native(fn) is not fn
+    # the key is the function's content: the same function in another object is the same
+    # library
+    again = ca.Function.deserialize(fn.serialize())
+    assert again is not fn and symbolic.native(again) is not again
     assert sorted(fresh_cache.glob("*.so")) == libraries
+    # and another function is another library
+    monkeypatch.undo()
+    monkeypatch.setenv(symbolic.CACHE_ENV, str(fresh_cache))
+    assert symbolic.native(substeps_function(0.02, 5)) is not None
+    assert len(list(fresh_cache.glob("*.so"))) == 2
 
 
 def test_without_a_working_compiler_the_virtual_machine_runs_it(fresh_cache, monkeypatch,

@@ -46,7 +46,9 @@ CACHE_ENV = "UUVF_CACHE"
 #: fails); -O1: the outer sensitivity (400 kB of C) compiles in 3.0 s and a call takes 6.2 us,
 #: against 9.5 s and 4.7 us with -O2 (and 46 us in the virtual machine).
 COMPILER_FLAGS = ("-O1", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
-#: Compiled functions loaded in this process, by the digest of their source.
+#: CasADi's code generator's options for that C (part of the cache's key).
+CODEGEN_OPTIONS = {"with_header": False}
+#: Compiled functions loaded in this process, by their cache key's digest.
 _loaded: dict[str, ca.Function] = {}
 #: What :func:`native` gave for each function object it was given (kept: the id stays theirs).
 _by_function: dict[int, tuple[ca.Function, ca.Function]] = {}
@@ -72,9 +74,9 @@ def compiler() -> str | None:
 def native(fn: ca.Function) -> ca.Function:
     """``fn`` as compiled C (from the cache, or compiled into it now), or ``fn`` itself where
     there is no compiler (:func:`compiler`) or it failed (said once, as a warning). The key of
-    the cache is a digest of the generated source, CasADi's version, the machine's
-    architecture, the compiler and its flags; processes that need the same function at once
-    build it once (a lock per function)."""
+    the cache is a digest of the function's serialisation, CasADi's version, the code
+    generator's options, the machine's architecture, the compiler and its flags; processes
+    that need the same function at once build it once (a lock per function)."""
     cc = compiler()
     if cc is None:
         return fn
@@ -87,10 +89,12 @@ def native(fn: ca.Function) -> ca.Function:
 
 
 def _native(fn: ca.Function, cc: str) -> ca.Function:
-    gen = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
-    gen.add(fn)
-    source = gen.dump()
-    key = (source, ca.__version__, platform.machine(), cc, *COMPILER_FLAGS)
+    # The key holds the function's serialisation, not its C: with CasADi's version and the
+    # generator's options it fixes the C, and it takes a third of the time to make (sim2's six
+    # controllers: 0.11 s against 0.36 s), which every controller's start would pay; the C is
+    # generated only to compile it.
+    key = (fn.serialize(), ca.__version__, repr(CODEGEN_OPTIONS), platform.machine(), cc,
+           *COMPILER_FLAGS)
     digest = hashlib.sha256("\0".join(key).encode()).hexdigest()[:24]
     loaded = _loaded.get(digest)
     if loaded is not None:
@@ -102,7 +106,7 @@ def _native(fn: ca.Function, cc: str) -> ca.Function:
             folder.mkdir(parents=True, exist_ok=True, mode=0o700)
             with _locked(library.with_suffix(".lock")):
                 if not library.exists():
-                    _compile(cc, source, library)
+                    _compile(cc, _source(fn), library)
         loaded = ca.external(fn.name(), str(library))
     except (OSError, RuntimeError, subprocess.SubprocessError) as err:
         detail = getattr(err, "stderr", None) or err
@@ -113,6 +117,13 @@ def _native(fn: ca.Function, cc: str) -> ca.Function:
         return fn
     _loaded[digest] = loaded
     return loaded
+
+
+def _source(fn: ca.Function) -> str:
+    """The C of ``fn`` (CasADi's code generator, with CODEGEN_OPTIONS)."""
+    gen = ca.CodeGenerator(f"{fn.name()}.c", CODEGEN_OPTIONS)
+    gen.add(fn)
+    return gen.dump()
 
 
 def _compile(cc: str, source: str, library: Path) -> None:
