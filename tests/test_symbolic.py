@@ -79,18 +79,16 @@ def test_a_function_is_compiled_once_then_loaded_from_the_cache(fresh_cache, mon
 
     def compile_again(*_):
         raise AssertionError("compiled again")
-    building = symbolic._compile, symbolic._source
-    monkeypatch.setattr(symbolic, "_compile", compile_again)
-    monkeypatch.setattr(symbolic, "_source", compile_again)     # nor its C generated
-    assert symbolic.native(fn) is not fn
-    # the key is the function's content: the same function in another object is the same
-    # library
-    again = ca.Function.deserialize(fn.serialize())
-    assert again is not fn and symbolic.native(again) is not again
-    assert sorted(fresh_cache.glob("*.so")) == libraries
+    with monkeypatch.context() as stubbed:
+        stubbed.setattr(symbolic, "_compile", compile_again)
+        stubbed.setattr(symbolic, "_source", compile_again)     # nor its C generated
+        assert symbolic.native(fn) is not fn
+        # the key is the function's content: the same function in another object is the same
+        # library
+        again = ca.Function.deserialize(fn.serialize())
+        assert again is not fn and symbolic.native(again) is not again
+        assert sorted(fresh_cache.glob("*.so")) == libraries
     # and another function is another library
-    monkeypatch.setattr(symbolic, "_compile", building[0])
-    monkeypatch.setattr(symbolic, "_source", building[1])
     other = substeps_function(0.02, 5)
     assert symbolic.native(other) is not other
     assert len(list(fresh_cache.glob("*.so"))) == 2
