@@ -150,7 +150,8 @@ class ControllerConfig:
     #: What the variants left when the budget is spent get: "one-iteration" each, from their
     #: feasible start (a trigger then takes at most outer_budget + H_max - 2 iterations), or
     #: "stop": they are not solved, and rule (20) chooses among the variants solved (at most
-    #: outer_budget iterations). docs/results.md, "Speed", has both measured.
+    #: outer_budget iterations). docs/choices.md, "Past the budget", and docs/results.md,
+    #: "Speed", have both measured (a fixed budget breaks H_max = 10's self-triggering).
     outer_past_budget: Literal["one-iteration", "stop"] = "one-iteration"
     #: What a follower steers by once it holds no fresh prediction of the leader or of any
     #: neighbour (issue 24; vehicle.controller.leader_reference): "extrapolate" rolls the last
