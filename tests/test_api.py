@@ -53,6 +53,14 @@ def test_a_summary_reads_back_as_it_was_written(tmp_path):
     r = api.run("smoke-faults", duration=30, out=tmp_path / "f")
     assert summary_mod.read(r.folder) == r.summary
     assert r.summary.followers[2].restarts == 1 and r.summary.followers[2].membership
+    # a summary of a version before the outer iterations were counted reads without them
+    old = r.summary.to_dict()
+    del old["outer_iterations_per_trigger"]
+    for f in old["followers"].values():
+        del f["outer_iterations"]
+    read = summary_mod.Summary.from_dict(old)
+    assert read.outer_iterations_per_trigger is None and read.followers[1].outer_iterations == 0
+    assert r.summary.outer_iterations_per_trigger["n"] > 0
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "summary.json").write_text('{"followers": 3}')
     with pytest.raises(summary_mod.SummaryError, match="not a run summary"):

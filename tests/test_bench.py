@@ -6,10 +6,11 @@ import sys
 
 import pytest
 
-#: Whole-fleet runs: the slow tier (docs/running.md "Tests").
-pytestmark = pytest.mark.slow
+from supervisor.studies import bench
 
 
+# The commands' runs are the slow tier (docs/running.md "Tests"); the last test is pure.
+@pytest.mark.slow
 def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
     out = tmp_path / "bench"
     done = subprocess.run([sys.executable, "-m", "supervisor", "bench", "--scenario", "smoke",
@@ -17,11 +18,12 @@ def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
                           text=True, stdin=subprocess.DEVNULL, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "same trajectory: True" in done.stdout and "default solver / ipopt" in done.stdout
-    for word in ("== smoke", " p99 ", " max ", "outer budget hits"):
+    for word in ("== smoke", " p99 ", " max ", "outer budget hits", "outer iterations/trigger"):
         assert word in done.stdout, word
     bench = json.loads((out / "bench.json").read_text())["smoke"]
     ip, procs = bench["in-process"]["summary"], bench["processes"]["summary"]
     assert ip["trajectory_sha256"] == procs["trajectory_sha256"]
+    assert ip["outer_iterations_per_trigger"] == procs["outer_iterations_per_trigger"]
     for s in (ip, procs):
         assert s["solve_ms"]["inner_per_step"]["n"] == s["steps"] * len(s["followers"])
         outer = s["solve_ms"]["outer_per_trigger"]
@@ -38,6 +40,7 @@ def test_bench_runs_both_modes_and_writes_their_numbers(tmp_path):
     assert ref["solve_ms"]["outer_per_trigger"]["n"] > 0
 
 
+@pytest.mark.slow
 def test_bench_refuses_a_used_folder(tmp_path):
     (tmp_path / "keep.txt").write_text("data")
     done = subprocess.run([sys.executable, "-m", "supervisor", "bench", "--out", str(tmp_path)],
@@ -47,6 +50,7 @@ def test_bench_refuses_a_used_folder(tmp_path):
     assert (tmp_path / "keep.txt").read_text() == "data"
 
 
+@pytest.mark.slow
 def test_reproduce_runs_its_cases_and_writes_their_numbers(tmp_path):
     """``supervisor reproduce``, cut to 3 s per case: the table and reproduce.json."""
     out = tmp_path / "reproduce"
@@ -64,3 +68,18 @@ def test_reproduce_runs_its_cases_and_writes_their_numbers(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "supervisor", "reproduce", "--cases", "sim9",
                           "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown cases ['sim9']" in bad.stderr
+
+
+def test_the_transient_is_set_against_the_steady_state_in_time_and_iterations():
+    def run(p95_ms, median_ms, p95_iterations, median_iterations):
+        return {"in-process": {"summary": {
+            "solve_ms": {"outer_per_trigger": {"p95": p95_ms, "median": median_ms}},
+            "outer_iterations_per_trigger": {"p95": p95_iterations,
+                                             "median": median_iterations}}}}
+    results = {bench.TRANSIENT: run(8.0, 3.0, 11.0, 8.0), bench.STEADY: run(5.0, 2.0, 11.0, 4.0)}
+    line = bench.transient_against_steady(results)
+    assert "8.00 / 2.00 ms = 4.00" in line and "11 / 4 = 2.75" in line
+    # only one of the two, or a summary from before the iterations were counted: no line
+    assert bench.transient_against_steady({bench.TRANSIENT: results[bench.TRANSIENT]}) is None
+    del results[bench.STEADY]["in-process"]["summary"]["outer_iterations_per_trigger"]
+    assert bench.transient_against_steady(results) is None

@@ -34,6 +34,18 @@ def test_self_triggering_saves_broadcasts(smoke_summary, smoke):
         assert floor <= f["broadcasts"] < 0.5 * smoke.steps
 
 
+def test_the_outer_iterations_per_trigger_are_counted_and_bounded(smoke_summary, smoke):
+    # Every trigger is a broadcast and takes at least one iteration; the budget bounds a
+    # trigger's iterations (each variant past it takes one: vehicle.outer.OuterNmpc.solve_all).
+    c = smoke.controller
+    per_trigger = smoke_summary["outer_iterations_per_trigger"]
+    followers = smoke_summary["followers"].values()
+    assert per_trigger["n"] == sum(f["broadcasts"] for f in followers)
+    assert sum(f["outer_iterations"] for f in followers) >= per_trigger["n"]
+    assert 1 <= per_trigger["median"] <= per_trigger["p95"] <= per_trigger["max"]
+    assert per_trigger["max"] <= c.outer_budget + c.h_max - 1
+
+
 def test_periodic_baseline_broadcasts_every_step(smoke):
     short = scenario.with_overrides(smoke, duration_s=10.0)
     periodic = dataclasses.replace(short, controller=dataclasses.replace(

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.slow
 RUN_TIMEOUT_S = 240
 #: Fields that must be equal between a multi-process run and the in-process reference.
 SAME = ("schema", "scenario", "seed", "steps", "dt_s", "followers", "channel",
-        "trajectory_sha256")
+        "trajectory_sha256", "outer_iterations_per_trigger")
 
 
 def _up(tmp_path, name, *args):

@@ -411,7 +411,7 @@ def test_a_members_copies_of_its_telemetry_count_once(tmp_path, supervisors):
     summary is the unattacked run's and the 50 are rejected."""
     clean = inprocess.run(scenario.with_overrides(scenario.load("smoke"), duration_s=10.0))
     body = codec.encode("vehicle", 1, 0, codec.Telemetry(
-        True, 1, False, 0, 0, False, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
+        True, 1, False, 0, 0, 0, False, np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(2),
         np.full(3, np.nan)))
 
     def attack(s, keys):

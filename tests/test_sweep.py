@@ -162,18 +162,26 @@ def test_the_airtime_figure_plots_max_error_against_airtime_use(tmp_path):
                       label) == []
 
 
-def test_a_row_has_the_outer_solve_and_budget_hits_of_its_summary():
+def test_a_row_has_the_outer_solve_iterations_and_budget_hits_of_its_summary():
     solve = {"outer_per_trigger": {"median": 2.5, "p95": 7.0, "p99": 9.0, "max": 12.0, "n": 40},
              "inner_per_step": None}
     followers = {str(i): {"broadcasts": 10, "max_error_after_30s_m": 0.1,
                           "rms_error_after_30s_m": 0.05, "settle_time_s": 20.0,
                           "solver_fallbacks": 0, "outer_budget_hits": i} for i in (1, 2)}
+    iterations = {"median": 4.0, "p95": 11.0, "p99": 11.0, "max": 12.0, "n": 40}
     summary = {"steps": 10, "followers": followers, "solve_ms": solve, "trajectory_sha256": "",
-               "channel": {"sent": 0}}
+               "channel": {"sent": 0}, "outer_iterations_per_trigger": iterations}
     r = sweep.row({"id": "x", "params": {}, "seed": 0, "scenario_name": "smoke", "wall_s": 1.0,
                    "summary": summary})
     assert (r["outer_median_ms"], r["outer_p95_ms"], r["outer_max_ms"]) == (2.5, 7.0, 12.0)
+    assert (r["outer_iterations_median"], r["outer_iterations_p95"],
+            r["outer_iterations_max"]) == (4.0, 11.0, 12.0)
     assert r["outer_budget_hits"] == 3
+    # a summary from before the iterations were counted has none
+    del summary["outer_iterations_per_trigger"]
+    r = sweep.row({"id": "x", "params": {}, "seed": 0, "scenario_name": "smoke", "wall_s": 1.0,
+                   "summary": summary})
+    assert r["outer_iterations_p95"] is None
     # a run without a trigger (or a summary from before solve_ms) has no solve figures
     r = sweep.row({"id": "x", "params": {}, "seed": 0, "scenario_name": "smoke", "wall_s": 1.0,
                    "summary": {**summary, "solve_ms": {"outer_per_trigger": None}}})

@@ -25,8 +25,9 @@ import numpy as np
 
 #: 2: Telemetry.costs and Packet.leader (a process of another version is refused, not misread);
 #: 7: Health.rejected by cause, the control stream keyed by its sender; 8: Telemetry.lost_link;
-#: 9: ChannelTotals' medium (offered_s, busy_s, elapsed_s) and medium-access counts.
-SCHEMA_VERSION = 9
+#: 9: ChannelTotals' medium (offered_s, busy_s, elapsed_s) and medium-access counts;
+#: 10: Telemetry.outer_iterations.
+SCHEMA_VERSION = 10
 #: Largest encoded message sent or accepted (bytes). Zenoh (eclipse-zenoh 1.10.2, loopback)
 #: fragments a message above about 48 KB, and a fragmented one sent with BLOCK through the
 #: router stalled the receiving client's link until the router closed it 5 s later (measured,
@@ -142,9 +143,10 @@ class Telemetry:
     solve times; ``costs``: at a trigger, [V^1, V^{H*}, V^{H_max}] of rule (20) (NaN: not
     solved, or not a trigger; inf: a failed solve); ``budget_hits``: the variants of this
     trigger whose Gauss-Newton iterations were spent before it converged (vehicle.outer);
-    ``rejected_packets``: packets of this step's inbox the vehicle dropped as ones the protocol
-    cannot produce (vehicle.neighbours); ``lost_link``: it held no fresh prediction of anyone
-    it hears (controller.lost_link in force).
+    ``outer_iterations``: the outer solver's iterations at this trigger, over every variant
+    solved (0 at other steps); ``rejected_packets``: packets of this step's inbox the vehicle
+    dropped as ones the protocol cannot produce (vehicle.neighbours); ``lost_link``: it held no
+    fresh prediction of anyone it hears (controller.lost_link in force).
     """
 
     KIND: typing.ClassVar[str] = "telemetry"
@@ -152,6 +154,7 @@ class Telemetry:
     interval: int
     fallback: bool
     budget_hits: int
+    outer_iterations: int
     rejected_packets: int
     lost_link: bool
     tau: np.ndarray = _array(5)

@@ -68,6 +68,9 @@ class StepOutput:
     costs: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     #: At a trigger, the variants whose Gauss-Newton iterations ran out (vehicle.outer).
     budget_hits: int = 0
+    #: At a trigger, the outer solver's iterations over all the variants solved (Gauss-Newton
+    #: steps, or ipopt's iterations; vehicle.outer.OuterNmpc.solve_all); 0 at other steps.
+    outer_iterations: int = 0
     #: Neighbour packets of this step's inbox that the protocol cannot produce, dropped
     #: (vehicle.neighbours.NeighbourTable.check).
     rejected_packets: int = 0
@@ -201,7 +204,7 @@ class DrmpcController:
         if self.config.relay_leader:
             self.table.receive([p.leader for p in packets if p.sender in self.senders
                                 and p.leader is not None and p.leader.sender == LEADER_ID], k)
-        packet, triggered, fallback, budget_hits = None, False, False, 0
+        packet, triggered, fallback, budget_hits, iterations = None, False, False, 0, 0
         costs = np.full(3, np.nan)
         outer_ms = 0.0
         if k >= self.next_trigger:
@@ -210,6 +213,7 @@ class DrmpcController:
             if ref is not None:
                 triggered = True
                 packet, fallback, costs, budget_hits = self._trigger(k, eta, nu, ref)
+                iterations = self.outer.last_trigger_iterations
             outer_ms = 1e3 * (time.perf_counter() - t0)
         t0 = time.perf_counter()
         disturbance = self._disturbance()
@@ -219,7 +223,7 @@ class DrmpcController:
         return StepOutput(tau=tau, packet=packet, triggered=triggered, interval=self.interval,
                           fallback=fallback or inner_failed, nu_ref=nu_ref,
                           disturbance=disturbance, solve_ms=(outer_ms, inner_ms), costs=costs,
-                          budget_hits=budget_hits,
+                          budget_hits=budget_hits, outer_iterations=iterations,
                           rejected_packets=self.table.rejected - rejected_before,
                           lost_link=self.lost_link(k))
 

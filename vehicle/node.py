@@ -98,7 +98,8 @@ def run(args, scenario: Scenario, log) -> int:
             b.publish(topics.TX, i, k, codec.Tx(packet=out.packet))
             b.publish(topics.TELEMETRY, i, k, codec.Telemetry(
                 triggered=out.triggered, interval=out.interval, fallback=out.fallback,
-                budget_hits=out.budget_hits, rejected_packets=out.rejected_packets,
+                budget_hits=out.budget_hits, outer_iterations=out.outer_iterations,
+                rejected_packets=out.rejected_packets,
                 lost_link=out.lost_link,
                 tau=out.tau, nu_ref=out.nu_ref,
                 disturbance=out.disturbance, solve_ms=np.array(out.solve_ms), costs=out.costs))

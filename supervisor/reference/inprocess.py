@@ -89,7 +89,8 @@ def run(scenario: Scenario, on_step: Callable[[StepRecord], None] | None = None,
             if out.packet is not None:
                 channel.submit(k, out.packet)
             summary.add_telemetry(i, out.triggered, out.fallback, out.solve_ms,
-                                  out.budget_hits, out.rejected_packets, out.lost_link)
+                                  out.budget_hits, out.rejected_packets, out.lost_link,
+                                  out.outer_iterations)
             # as a vehicle process counts them in its health
             summary.rejected["implausible"] += out.rejected_packets
         currents = {i: np.array(plant.current_at(i, k * scenario.dt_s))

@@ -61,6 +61,9 @@ class SummaryBuilder:
         self.broadcasts = {i: 0 for i in self.ids}
         self.fallbacks = {i: 0 for i in self.ids}
         self.budget_hits = {i: 0 for i in self.ids}
+        #: The outer solver's iterations, over the run and per trigger (every follower's).
+        self.outer_iterations = {i: 0 for i in self.ids}
+        self._iterations_per_trigger: list[int] = []
         #: Neighbour packets a follower dropped as ones the protocol cannot produce.
         self.rejected_packets = {i: 0 for i in self.ids}
         #: Steps it flew on its lost-link behaviour (no fresh prediction of anyone it hears).
@@ -144,15 +147,20 @@ class SummaryBuilder:
 
     def add_telemetry(self, i: int, triggered: bool, fallback: bool,
                       solve_ms: tuple[float, float] | None = None, budget_hits: int = 0,
-                      rejected_packets: int = 0, lost_link: bool = False) -> None:
+                      rejected_packets: int = 0, lost_link: bool = False,
+                      outer_iterations: int = 0) -> None:
         """One step's telemetry of follower i; ``solve_ms``: (outer, inner) solve times;
         ``budget_hits``: outer variants that ended on their iteration budget;
         ``rejected_packets``: neighbour packets it dropped as malformed; ``lost_link``: it
-        held no fresh prediction of anyone (controller.lost_link in force)."""
+        held no fresh prediction of anyone (controller.lost_link in force);
+        ``outer_iterations``: the outer solver's iterations at a trigger."""
         self.lost_link_steps[i] += int(lost_link)
         self.broadcasts[i] += int(triggered)
         self.fallbacks[i] += int(fallback)
         self.budget_hits[i] += int(budget_hits)
+        self.outer_iterations[i] += int(outer_iterations)
+        if triggered:
+            self._iterations_per_trigger.append(int(outer_iterations))
         self.rejected_packets[i] += int(rejected_packets)
         if solve_ms is not None:
             if triggered:
@@ -180,6 +188,7 @@ class SummaryBuilder:
                 final_error_m=self._final[i],
                 solver_fallbacks=self.fallbacks[i],
                 outer_budget_hits=self.budget_hits[i],
+                outer_iterations=self.outer_iterations[i],
                 clamped_commands=self.clamped_commands[i],
                 rejected_packets=self.rejected_packets[i],
                 lost_link_steps=self.lost_link_steps[i],
@@ -208,6 +217,7 @@ class SummaryBuilder:
                       "inner_per_step": _stats(self._inner_ms)},
             cpu_s={k: round(v, 3) for k, v in sorted(self.cpu_s.items())},
             trajectory_sha256=self._hash.hexdigest(),
+            outer_iterations_per_trigger=_stats(self._iterations_per_trigger),
         )
 
     def _ocean(self) -> dict:
@@ -251,8 +261,8 @@ def _foreign(summary: dict) -> str:
 
 
 def _stats(values: list[float]) -> dict | None:
-    """Median, 95th and 99th percentiles, maximum and count of solve times (ms), or None
-    without any."""
+    """Median, 95th and 99th percentiles, maximum and count of ``values`` (solve times in ms,
+    or iterations), or None without any."""
     if not values:
         return None
     return {"median": round(float(np.median(values)), 4),
@@ -288,6 +298,8 @@ class FollowerSummary:
     final_error_m: float | None
     solver_fallbacks: int = 0
     outer_budget_hits: int = 0
+    #: The outer solver's iterations over the run (Gauss-Newton steps, or ipopt's).
+    outer_iterations: int = 0
     clamped_commands: int = 0
     rejected_packets: int = 0
     lost_link_steps: int = 0
@@ -319,6 +331,9 @@ class Summary:
     solve_ms: dict
     cpu_s: dict
     trajectory_sha256: str
+    #: Median, p95, p99, max and count of the outer solver's iterations per trigger, over every
+    #: follower's triggers (None: no trigger; a summary of an older version has none).
+    outer_iterations_per_trigger: dict | None = None
 
     @classmethod
     def from_dict(cls, data: dict) -> Summary:
@@ -326,9 +341,10 @@ class Summary:
         try:
             followers = {int(i): FollowerSummary(**{**f, "membership": tuple(
                 f.get("membership", ()))}) for i, f in data["followers"].items()}
-            fields = {f.name for f in dataclasses.fields(cls)} - {"followers", "faults"}
+            fields = [f for f in dataclasses.fields(cls) if f.name not in ("followers", "faults")]
             return cls(followers=followers, faults=tuple(data.get("faults", ())),
-                       **{name: data[name] for name in fields})
+                       **{f.name: data[f.name] for f in fields
+                          if f.name in data or f.default is dataclasses.MISSING})
         except (KeyError, TypeError, ValueError, AttributeError) as err:
             raise SummaryError(f"not a run summary: {err!r}") from None
 
@@ -407,6 +423,7 @@ def table(summary: dict) -> str:
                  *[cell(f[i]["rms_error_after_30s_m"], ".4f") for i in ids]))
     rows.append(("solver fallbacks", *[str(f[i]["solver_fallbacks"]) for i in ids]))
     rows.append(("outer budget hits", *[str(f[i].get("outer_budget_hits", 0)) for i in ids]))
+    rows.append(("outer iterations", *[str(f[i].get("outer_iterations", 0)) for i in ids]))
     rows.append(("clamped commands", *[str(f[i].get("clamped_commands", 0)) for i in ids]))
     rows.append(("rejected packets", *[str(f[i].get("rejected_packets", 0)) for i in ids]))
     rows.append(("lost-link steps", *[str(f[i].get("lost_link_steps", 0)) for i in ids]))

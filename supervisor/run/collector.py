@@ -93,7 +93,8 @@ class Collector:
         if (self.lockstep and i in self.silent_at[k]) or i not in self.builder.broadcasts:
             return
         self.builder.add_telemetry(i, t.triggered, t.fallback, tuple(t.solve_ms),
-                                   t.budget_hits, t.rejected_packets, t.lost_link)
+                                   t.budget_hits, t.rejected_packets, t.lost_link,
+                                   t.outer_iterations)
         self.series.add_control(k, i, t.triggered, t.interval, t.fallback, t.nu_ref,
                                 t.disturbance, t.costs, t.lost_link)
         if self.recorder is not None:

@@ -7,9 +7,10 @@ recording on (the machine's speed drifts, so only numbers from one session compa
 reference of the outer NMPC). It prints one table per scenario (wall time, x real time, the
 processes/in-process ratio, CPU seconds per role, outer solve per trigger (median, p95, p99,
 max) and inner solve per step (median, p95), broadcasts, budget hits and max error, whether
-the first two gave the same trajectory, and the default solver against ipopt) and writes
-``bench.json`` (scenario -> mode -> summary) in ``--out``. It is a benchmark command, never a
-timed test.
+the first two gave the same trajectory, and the default solver against ipopt), and, with both
+smoke and sim2, smoke's outer p95 against sim2's outer median in time and in iterations per
+trigger; it writes ``bench.json`` (scenario -> mode -> summary) in ``--out``. It is a benchmark
+command, never a timed test.
 """
 
 from __future__ import annotations
@@ -24,6 +25,10 @@ from pathlib import Path
 from supervisor.results import summary as summary_mod
 from uuvsim import node
 
+#: The default scenarios: the transient (an approach) and the steady state. With both in a run
+#: the bench also prints the transient's outer p95 against the steady median, in time and in
+#: iterations (the iterations are the controller's, the same on any machine).
+TRANSIENT, STEADY = "smoke", "sim2"
 #: The runs: name -> extra ``supervisor up`` arguments.
 MODES = {"in-process": ["--in-process"], "processes": [],
          "in-process-ipopt": ["--in-process", "--solver", "ipopt"]}
@@ -64,6 +69,7 @@ def table(results: dict[str, dict]) -> str:
         sim_s = s["steps"] * s["dt_s"]
         solve = s["solve_ms"]
         outer, inner = solve["outer_per_trigger"] or {}, solve["inner_per_step"] or {}
+        its = s.get("outer_iterations_per_trigger") or {}
         followers = s["followers"].values()
         broadcasts = [f["broadcasts"] for f in followers]
         hits = sum(f.get("outer_budget_hits", 0) for f in followers)
@@ -77,8 +83,10 @@ def table(results: dict[str, dict]) -> str:
             f"p95 {outer.get('p95', float('nan')):.2f} p99 {outer.get('p99', float('nan')):.2f} "
             f"max {outer.get('max', float('nan')):.2f}  inner/step median "
             f"{inner.get('median', float('nan')):.3f} ms p95 {inner.get('p95', float('nan')):.3f}"
-            f"\n{'':16}  broadcasts {min(broadcasts)}-{max(broadcasts)}  outer budget hits "
-            f"{hits}  max error after 30 s {error}  CPU s: {roles}")
+            f"\n{'':16}  outer iterations/trigger median {its.get('median', float('nan')):.0f} "
+            f"p95 {its.get('p95', float('nan')):.0f} max {its.get('max', float('nan')):.0f}  "
+            f"broadcasts {min(broadcasts)}-{max(broadcasts)}  outer budget hits {hits}"
+            f"\n{'':16}  max error after 30 s {error}  CPU s: {roles}")
     a, b = results["processes"], results["in-process"]
     same = a["summary"]["trajectory_sha256"] == b["summary"]["trajectory_sha256"]
     rows.append(f"processes / in-process wall: {a['wall_s'] / b['wall_s']:.2f}; "
@@ -89,6 +97,22 @@ def table(results: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
+def transient_against_steady(results: dict[str, dict]) -> str | None:
+    """One line: TRANSIENT's outer p95 over STEADY's outer median in-process, in ms and in
+    iterations per trigger (None unless both were run)."""
+    if TRANSIENT not in results or STEADY not in results:
+        return None
+    a, b = (results[n]["in-process"]["summary"] for n in (TRANSIENT, STEADY))
+    ta, tb = a["solve_ms"]["outer_per_trigger"], b["solve_ms"]["outer_per_trigger"]
+    ia, ib = a.get("outer_iterations_per_trigger"), b.get("outer_iterations_per_trigger")
+    if not (ta and tb and ia and ib):
+        return None
+    return (f"{TRANSIENT} outer p95 / {STEADY} outer median, in-process: "
+            f"{ta['p95']:.2f} / {tb['median']:.2f} ms = {ta['p95'] / tb['median']:.2f}; "
+            f"in iterations per trigger {ia['p95']:.0f} / {ib['median']:.0f} = "
+            f"{ia['p95'] / ib['median']:.2f}")
+
+
 def _outer_median(run: dict) -> float:
     outer = run["summary"]["solve_ms"]["outer_per_trigger"]
     return outer["median"] if outer else float("nan")
@@ -97,7 +121,7 @@ def _outer_median(run: dict) -> float:
 def main(argv=None) -> None:
     p = node.Parser(prog="python -m supervisor bench", description=__doc__,
                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="smoke,sim2",
+    p.add_argument("--scenario", default=f"{TRANSIENT},{STEADY}",
                    help="shipped names or TOML paths, comma-separated (default smoke,sim2)")
     p.add_argument("--duration", type=float, help="cut every scenario short (s)")
     p.add_argument("--out", type=Path, help="folder for every run and bench.json "
@@ -128,4 +152,7 @@ def main(argv=None) -> None:
     for name, runs in results.items():
         print(f"== {name}")
         print(table(runs))
+    both = transient_against_steady({Path(n).stem: results[n] for n in results})
+    if both is not None:
+        print(both)
     print(f"written: {out / 'bench.json'}")

@@ -17,7 +17,8 @@ writes into ``--out``:
   shares of copies delivered / lost / collided / half-duplex / late / superseded, its mean and
   max delay, mean packet bytes and the compact frame's rebuilt error, the offered load and
   airtime use of the medium, the followers' lost-link steps, their outer budget hits, the
-  outer solve per trigger (median, p95, max: ms), wall time);
+  outer solve per trigger (median, p95, max: ms) and its iterations per trigger (median,
+  p95, max), wall time);
 - ``pareto.png`` / ``.svg``: broadcasts against the max error, the non-dominated cases joined,
   with the paper's Table 1 point marked when the runs are as long as Simulation 2's, and with
   the acoustic model ``airtime.png`` / ``.svg``: the medium's airtime use against the max
@@ -152,6 +153,7 @@ def row(record: dict) -> dict:
         "lost_link_steps": sum(v.get("lost_link_steps", 0) for v in f.values()),
         "outer_budget_hits": sum(v.get("outer_budget_hits", 0) for v in f.values()),
         **_solve_columns(s.get("solve_ms") or {}),
+        **_iteration_columns(s.get("outer_iterations_per_trigger") or {}),
         **_channel_columns(s["channel"]),
         "wall_s": record["wall_s"], "trajectory_sha256": s["trajectory_sha256"],
     }
@@ -169,6 +171,12 @@ def _solve_columns(solve_ms: dict) -> dict:
     machine's, like wall_s."""
     outer = solve_ms.get("outer_per_trigger") or {}
     return {f"outer_{k}_ms": outer.get(k) for k in ("median", "p95", "max")}
+
+
+def _iteration_columns(per_trigger: dict) -> dict:
+    """The outer solver's iterations per trigger (median, p95, max; None without triggers, or
+    in a case recorded before they were counted): the controller's, not the machine's."""
+    return {f"outer_iterations_{k}": per_trigger.get(k) for k in ("median", "p95", "max")}
 
 
 def _channel_columns(ch: dict) -> dict:
