@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from supervisor.results import summary as summary_mod
 from supervisor.results.series import SeriesWriter
-from uuvsim import codec, membership, node, topics
+from uuvsim import codec, membership, topics
 from uuvsim.membership import Change
 from uuvsim.path import ReferencePath
 from uuvsim.scenario import Scenario
@@ -23,6 +23,15 @@ if TYPE_CHECKING:   # rerun is imported only for a run that records (supervisor.
 
 #: How often the live display prints when stderr is not a terminal (s).
 PROGRESS_EVERY_S = 2.0
+#: How many steps apart the streams the supervisor hears may reach it. It is in no lockstep,
+#: and each subscription's callbacks run on a thread of their own and wait on one lock, so
+#: honest telemetry of step k can come long before plant k - 1: with a lead of T_max + 10
+#: steps (node.StepWindow's), sim2 through the processes once dropped all six followers'
+#: telemetry of three steps as ``early`` (2026-12-22), and the summary lost 4 broadcasts.
+#: Telemetry stamped beyond the newest plant + this is early and not kept (memory stays
+#: bounded: at most this many steps of telemetry per follower wait for their plant), and a
+#: drained step's silent set and telemetry digests are kept this long.
+STREAM_SKEW_STEPS = 2000
 
 
 @dataclass
@@ -59,15 +68,13 @@ class Collector:
     #: 50 broadcasts) is dropped as a ``duplicate`` or ``conflicting``.
     telemetry_seen: dict[int, dict[int, bytes]] = field(default_factory=dict)
     #: The newest step of the ocean's plant messages: telemetry stamped beyond it by more than
-    #: node.StepWindow's lead is ``early``, and not kept (memory stays bounded). Telemetry of
-    #: step k answers state k, out only after plant k - 1, but Zenoh orders each sender's
-    #: messages, not those of different senders: this process heard telemetry k before plant
-    #: k - 3 (its callbacks wait on its lock).
+    #: STREAM_SKEW_STEPS is ``early``, and not kept. Telemetry of step k answers state k, out
+    #: only after plant k - 1, but Zenoh orders each sender's messages, not those of different
+    #: senders.
     newest_plant: int = -1
 
     def __post_init__(self):
         self.path = ReferencePath(self.scenario.leader)
-        self.lead = node.StepWindow(self.scenario, 0).lead
 
     def on_plant(self, m: codec.Message, _i) -> None:
         with self.lock:
@@ -77,7 +84,7 @@ class Collector:
 
     def on_telemetry(self, m: codec.Message, i: int) -> str | None:
         with self.lock:
-            if m.step > self.newest_plant + self.lead:
+            if m.step > self.newest_plant + STREAM_SKEW_STEPS:
                 return "early"
             seen = self.telemetry_seen.setdefault(m.step, {})
             if i in seen:
@@ -145,8 +152,8 @@ class Collector:
                 currents = {i: p.current[n] for n, i in enumerate(p.ids)}
                 errors = self.builder.add_step(k, etas, eta0, currents, p.silent, p.clamped)
                 self.silent_at[k] = frozenset(p.silent)
-                self.silent_at.pop(k - 2000, None)
-                self.telemetry_seen.pop(k - 2000, None)
+                self.silent_at.pop(k - STREAM_SKEW_STEPS, None)
+                self.telemetry_seen.pop(k - STREAM_SKEW_STEPS, None)
                 for i, t in self.pending.pop(k, []):
                     self._telemetry(k, i, t)
                 for i in p.late:
