@@ -61,6 +61,9 @@ def test_the_errors_give_back_the_summary(runs):
         triggered = [t for t, j in zip(data["triggered"], data["follower"], strict=True)
                      if j == int(i)]
         assert sum(bool(t) for t in triggered) == f["broadcasts"]
+        iterations = [n for n, j in zip(data["outer_iterations"], data["follower"], strict=True)
+                      if j == int(i)]
+        assert sum(iterations) == f["outer_iterations"] > 0
 
 
 def test_processes_and_in_process_write_the_same_file(runs):

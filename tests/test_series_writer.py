@@ -21,7 +21,8 @@ def _add_steps(writer: SeriesWriter, ids: list[int], first: int, n: int) -> None
         writer.add_plant(k, np.zeros(len(ETA_NAMES)), truth, {i: 0.01 for i in ids})
         for i in ids:
             writer.add_control(k, i, k % 5 == 0, 3, False, np.zeros(len(NU_NAMES)),
-                               np.zeros(len(TAU_NAMES)), [1.0, float("nan"), 2.0])
+                               np.zeros(len(TAU_NAMES)), [1.0, float("nan"), 2.0],
+                               outer_iterations=11 if k % 5 == 0 else 0)
         writer.add_deliveries(k, [Delivery(0, i, 2) for i in ids])
         writer.add_deliveries(k, [Delivery(ids[0], ids[-1], 3)])     # a second batch
 
@@ -46,4 +47,7 @@ def test_the_rows_a_long_run_keeps_are_not_scanned_by_the_garbage_collector():
     rows = table.filter(table["step"].to_numpy() == 7).to_pylist()
     last = rows[-1]
     assert last["follower"] == ids[-1] and last["x"] == 7.5 and last["cost_chosen"] is None
+    assert last["outer_iterations"] == 0 and rows[0]["outer_iterations"] is None   # the leader
+    trigger = table.filter(table["step"].to_numpy() == 10).to_pylist()[-1]
+    assert trigger["triggered"] and trigger["outer_iterations"] == 11
     assert last["received_from"] == [0, ids[0]] and last["delay_steps"] == [2, 3]

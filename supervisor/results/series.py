@@ -13,7 +13,9 @@ its reference pose only), in step order and then follower order:
   ``interval`` (H*, steps), ``fallback``, ``nu_ref`` (``u_ref`` .. ``r_ref``) and the FESO
   estimate ``feso_*``; at a trigger, the costs rule (20) compared: ``cost_v1`` (V^1),
   ``cost_chosen`` (V^{H*}) and ``cost_hmax`` (V^{H_max}; null when the search did not solve it),
-  and ``lost_link`` (it held no fresh prediction of anyone: controller.lost_link in force);
+  and ``outer_iterations`` (the outer solver's iterations over the variants solved; 0 at other
+  steps), and ``lost_link`` (it held no fresh prediction of anyone: controller.lost_link in
+  force);
 - ``packets_received`` (delivered into its inbox for this step), ``received_from`` and
   ``delay_steps`` (lists, in sender order: who sent each of them and its age in steps on
   arrival), ``silent`` (no command of it applied) and ``late`` (alive but past the deadline).
@@ -68,14 +70,15 @@ class SeriesWriter:
             self._plant.append((k, i, values, i in silent, i in late))
 
     def add_control(self, k: int, i: int, triggered: bool, interval: int, fallback: bool,
-                    nu_ref, disturbance, costs, lost_link: bool = False) -> None:
+                    nu_ref, disturbance, costs, lost_link: bool = False,
+                    outer_iterations: int = 0) -> None:
         """What follower i's controller did at step k (only for a command that was applied);
         ``costs``: [V^1, V^{H*}, V^{H_max}], NaN where not solved; ``lost_link``: it flew on
-        its lost-link behaviour."""
+        its lost-link behaviour; ``outer_iterations``: the outer solver's, at a trigger."""
         self._control[(k, i)] = (bool(triggered), int(interval), bool(fallback),
                                  (*map(float, nu_ref), *map(float, disturbance),
                                   *(None if math.isnan(c) else float(c) for c in costs)),
-                                 bool(lost_link))
+                                 bool(lost_link), int(outer_iterations))
 
     def add_deliveries(self, k: int, deliveries) -> None:
         """The packets (codec.Delivery: sender, receiver, delay) delivered into the inboxes of
@@ -107,6 +110,8 @@ class SeriesWriter:
         columns["fallback"] = pa.array([c and c[2] for c in control], type=pa.bool_())
         for n, name in enumerate(_CONTROL):
             columns[name] = pa.array([c and c[3][n] for c in control], type=pa.float64())
+        columns["outer_iterations"] = pa.array([c and c[5] for c in control],
+                                               type=pa.int64())
         columns["lost_link"] = pa.array([c and c[4] for c in control], type=pa.bool_())
         follower = ids != LEADER_ID
         received = [sorted(self._received.get((int(k), int(i)), ())) if f else None

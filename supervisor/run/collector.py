@@ -103,7 +103,7 @@ class Collector:
                                    t.budget_hits, t.rejected_packets, t.lost_link,
                                    t.outer_iterations)
         self.series.add_control(k, i, t.triggered, t.interval, t.fallback, t.nu_ref,
-                                t.disturbance, t.costs, t.lost_link)
+                                t.disturbance, t.costs, t.lost_link, t.outer_iterations)
         if self.recorder is not None:
             self.recorder.add_telemetry(k, i, t.triggered, t.interval, t.nu_ref, t.disturbance,
                                         t.lost_link)

@@ -68,7 +68,8 @@ def run_in_process(scenario: Scenario, out_dir: Path, run_id: str, stop: threadi
         series.add_deliveries(rec.k, rec.deliveries)
         for i, out in rec.outputs.items():
             series.add_control(rec.k, i, out.triggered, out.interval, out.fallback,
-                               out.nu_ref, out.disturbance, out.costs, out.lost_link)
+                               out.nu_ref, out.disturbance, out.costs, out.lost_link,
+                               out.outer_iterations)
             broadcasts[i] += int(out.triggered)
             if recorder is not None:
                 recorder.add_telemetry(rec.k, i, out.triggered, out.interval, out.nu_ref,

@@ -392,6 +392,7 @@ def markdown(run: Run) -> str:
                  [summary_mod.cell(f[i]["settle_time_s"], ".1f") for i in ids]),
              row("solver fallbacks", [f[i]["solver_fallbacks"] for i in ids]),
              row("outer budget hits", [f[i].get("outer_budget_hits", 0) for i in ids]),
+             row("outer iterations", [f[i].get("outer_iterations", 0) for i in ids]),
              row("silent steps", [f[i].get("silent_steps", 0) for i in ids])]
     ch = s["channel"]
     lines = [
